@@ -1,0 +1,106 @@
+"""The one frozen options object of the pipeline, with the paper's defaults.
+
+`MatchConfig` is read by every stage of `isojax.match`; the CLI builds one from its flags.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+from .errors import ConfigError
+
+__all__ = ["MatchConfig"]
+
+Sampling = Literal["random", "lowest", "fps"]
+Cost = Literal["l2", "l2+curvature"]
+Assignment = Literal["scipy", "jax"]
+Greedy = Literal["sequential", "batched", "off"]
+Moves = Literal["paper", "swap"]
+
+
+@dataclasses.dataclass(frozen=True)
+class MatchConfig:
+    """Options of `isojax.match`; the defaults are the paper's protocol.
+
+    Attributes:
+      radius: patch radius r as a fraction of the shape's maximum geodesic distance (Sec. 3; the paper: about 0.1,
+        giving about 50 bases on a human). Ignored when ``n_bases`` is set.
+      n_bases: alternative to ``radius``: search the radius that gives about this many bases on the source; the
+        target is then sampled with the same radius, as the paper does.
+      sampling: rule for the next base among the unmarked vertices: ``"random"`` (seeded, the default), ``"lowest"``
+        (lowest vertex index: the paper's reproducible protocol) or ``"fps"`` (farthest from the bases chosen so far).
+      seed: seed of the random sampling rule (the target uses ``seed + 1`` so both shapes are sampled independently).
+      k: dimension K of the spectral domain (Sec. 4; the paper: 6). 2^K sign patterns are searched.
+      sigma: width of the Gaussian geodesic affinity exp(-d^2 / (2 sigma^2)) on normalised distances (the paper: 1).
+      cost: initial-matching cost: ``"l2"`` (the paper's L2 in the spectral domain) or ``"l2+curvature"``
+        (w1 L2 + w2 kappa, Sec. 7).
+      curvature_weights: (w1, w2) for ``"l2+curvature"`` (the paper: 0.5, 0.5).
+      assignment: ``"scipy"`` (`scipy.optimize.linear_sum_assignment`) or ``"jax"`` (optax's jit-able Hungarian).
+      greedy: ``"sequential"`` (the paper's traversal), ``"batched"`` (all proposals at once, a conflict-free subset
+        accepted per round) or ``"off"``.
+      moves: ``"paper"``: exactly the pseudocode of Sec. 5.2 (s_i takes t_c if that lowers v_iso, then s_i^+ takes
+        t_j if that lowers its v_iso; if the second test fails, two sources share t_c). ``"swap"``: the same
+        candidate, but s_i and s_i^+ exchange targets only if the exchange as a whole lowers D_iso, so the map stays
+        injective.
+      neighbor_factor: base neighbours eta(b) are the other bases within ``neighbor_factor * r`` (2: patches touch).
+      max_neighbors: at most this many nearest neighbours per base are kept (a static array size).
+      max_ties: at most this many most-voted candidates are compared by v_iso when votes tie.
+      max_sweeps: cap on greedy sweeps (rounds in batched mode). The paper never needed more than 7.
+      tol: a move is accepted only if it lowers v_iso by more than this (normalised distance units).
+      sign_chunk: sign patterns scored at once; bounds the memory of the sign-flip search (chunk x n x m floats).
+      largest_component: keep the largest connected component of a mesh instead of rejecting it.
+      allow_nonmanifold: proceed (with a warning) on meshes with non-manifold edges.
+    """
+
+    radius: float = 0.1
+    n_bases: int | None = None
+    sampling: Sampling = "random"
+    seed: int = 0
+    k: int = 6
+    sigma: float = 1.0
+    cost: Cost = "l2"
+    curvature_weights: tuple[float, float] = (0.5, 0.5)
+    assignment: Assignment = "scipy"
+    greedy: Greedy = "sequential"
+    moves: Moves = "paper"
+    neighbor_factor: float = 2.0
+    max_neighbors: int = 24
+    max_ties: int = 8
+    max_sweeps: int = 20
+    tol: float = 1e-7
+    sign_chunk: int = 8
+    largest_component: bool = False
+    allow_nonmanifold: bool = False
+
+    def __post_init__(self):
+        def check(ok: bool, msg: str):
+            if not ok:
+                raise ConfigError(msg)
+
+        check(0.0 < float(self.radius) < 1.0, f"radius={self.radius} must be in (0, 1): a fraction of the maximum "
+              "geodesic distance (the paper uses about 0.1)")
+        check(self.n_bases is None or int(self.n_bases) >= 3,
+              f"n_bases={self.n_bases} must be at least 3 (the paper uses about 50)")
+        check(self.sampling in ("random", "lowest", "fps"),
+              f"sampling={self.sampling!r} must be 'random', 'lowest' or 'fps'")
+        check(1 <= int(self.k) <= 12, f"k={self.k} must be in 1..12 (2^k sign patterns are searched; the paper uses 6)")
+        check(float(self.sigma) > 0, f"sigma={self.sigma} must be positive")
+        check(self.cost in ("l2", "l2+curvature"), f"cost={self.cost!r} must be 'l2' or 'l2+curvature'")
+        check(len(self.curvature_weights) == 2 and min(self.curvature_weights) >= 0,
+              f"curvature_weights={self.curvature_weights} must be two non-negative weights (w1, w2)")
+        check(self.assignment in ("scipy", "jax"), f"assignment={self.assignment!r} must be 'scipy' or 'jax'")
+        check(self.greedy in ("sequential", "batched", "off"),
+              f"greedy={self.greedy!r} must be 'sequential', 'batched' or 'off'")
+        check(self.moves in ("paper", "swap"), f"moves={self.moves!r} must be 'paper' or 'swap'")
+        check(float(self.neighbor_factor) > 1.0, f"neighbor_factor={self.neighbor_factor} must exceed 1 (bases are at "
+              "least r apart, so a smaller factor leaves every base without neighbours)")
+        check(int(self.max_neighbors) >= 1, f"max_neighbors={self.max_neighbors} must be at least 1")
+        check(int(self.max_ties) >= 1, f"max_ties={self.max_ties} must be at least 1")
+        check(int(self.max_sweeps) >= 1, f"max_sweeps={self.max_sweeps} must be at least 1")
+        check(float(self.tol) >= 0, f"tol={self.tol} must be non-negative")
+        check(int(self.sign_chunk) >= 1, f"sign_chunk={self.sign_chunk} must be at least 1")
+
+    def replace(self, **changes) -> MatchConfig:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)

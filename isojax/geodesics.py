@@ -1,0 +1,138 @@
+"""Stage 2: geodesic distances on the mesh's edge graph (scipy Dijkstra, float64).
+
+`MeshGeodesics` keeps one mesh's sparse edge graph, its maximum-distance estimate and every full Dijkstra row it has
+computed, so a mesh used in many pairs is never recomputed. Rows are computed from chosen sources only, never all pairs.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+from scipy.sparse import csgraph
+
+from .mesh import Mesh, edge_graph, load_mesh
+
+__all__ = ["MeshGeodesics", "geodesic_distances"]
+
+
+class MeshGeodesics:
+    """Dijkstra distances on one mesh, with a cache of the rows computed so far.
+
+    Distances run along mesh edges (the edge graph weighted by edge length), as in the paper. They over-estimate the
+    true surface geodesic by a few percent (zig-zag paths), the same on both shapes of a pair.
+
+    Args:
+      mesh: a validated `Mesh` (or anything `load_mesh` accepts).
+
+    Attributes:
+      mesh: the mesh.
+      graph: ``[nv, nv]`` symmetric csr matrix of edge lengths.
+    """
+
+    def __init__(self, mesh: Mesh | object):
+        self.mesh = mesh if isinstance(mesh, Mesh) else load_mesh(mesh)
+        self.graph = edge_graph(self.mesh)
+        self._rows: dict[int, np.ndarray] = {}
+
+    @property
+    def n_vertices(self) -> int:
+        return self.mesh.n_vertices
+
+    @property
+    def n_cached(self) -> int:
+        """How many full rows are cached."""
+        return len(self._rows)
+
+    def rows(self, sources) -> np.ndarray:
+        """Full Dijkstra rows, in mesh units.
+
+        Args:
+          sources: ``[s]`` vertex indices.
+
+        Returns:
+          ``[s, nv]`` float64 distances from each source to every vertex. Rows not cached yet are computed in one
+          scipy call and cached.
+        """
+        sources = np.asarray(sources, dtype=np.int64).reshape(-1)
+        missing = np.array([s for s in dict.fromkeys(sources.tolist()) if s not in self._rows], dtype=np.int64)
+        if missing.size:
+            new = csgraph.dijkstra(self.graph, directed=True, indices=missing)
+            for s, row in zip(missing.tolist(), new, strict=True):
+                row.setflags(write=False)
+                self._rows[s] = row
+        if sources.size == 0:
+            return np.zeros((0, self.n_vertices))
+        return np.stack([self._rows[s] for s in sources.tolist()])
+
+    def ball(self, source: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Vertices within ``radius`` (mesh units) of ``source``, by a Dijkstra cut off at the radius (not cached).
+
+        Returns:
+          ``(idx, dist)``: ``[b]`` vertex indices in increasing index order and their ``[b]`` distances.
+        """
+        if int(source) in self._rows:
+            d = self._rows[int(source)]
+        else:
+            d = csgraph.dijkstra(self.graph, directed=True, indices=int(source), limit=float(radius))
+        idx = np.flatnonzero(d <= radius)
+        return idx, d[idx]
+
+    @functools.cached_property
+    def diameter(self) -> float:
+        """Estimate of the maximum geodesic distance, the unit every distance is normalised by.
+
+        An iterated double sweep: start at the vertex farthest (in 3D) from the centroid, which depends neither on
+        the vertex order nor on a rigid motion, run Dijkstra, move to the farthest vertex, and repeat until the
+        farthest vertex repeats (at most 4 rows). The result is a lower bound of the true maximum, exact on trees and,
+        on the meshes tried, within 1% of the all-pairs maximum. The rows are cached and reused.
+        """
+        V = self.mesh.vertices
+        cur = int(np.argmax(np.einsum("ij,ij->i", V - V.mean(0), V - V.mean(0))))
+        best, seen = 0.0, set()
+        for _ in range(4):
+            seen.add(cur)
+            row = self.rows([cur])[0]
+            nxt = int(np.argmax(row))
+            best = max(best, float(row[nxt]))
+            if nxt in seen:
+                break
+            cur = nxt
+        return best
+
+    def normalized_rows(self, sources) -> np.ndarray:
+        """`rows` divided by `diameter`: ``[s, nv]`` float64 in units of the maximum geodesic distance."""
+        return self.rows(sources) / self.diameter
+
+    def pairwise(self, base_idx) -> np.ndarray:
+        """Normalised ``[n, n]`` float64 distances between the given vertices, symmetrised, zero diagonal."""
+        base_idx = np.asarray(base_idx, dtype=np.int64)
+        D = self.normalized_rows(base_idx)[:, base_idx]
+        D = 0.5 * (D + D.T)
+        np.fill_diagonal(D, 0.0)
+        return D
+
+    def nearest(self, sources) -> tuple[np.ndarray, np.ndarray]:
+        """For every vertex, the nearest of ``sources`` (one multi-source Dijkstra).
+
+        Returns:
+          ``(which, dist)``: ``[nv]`` index into ``sources`` of the nearest one, and ``[nv]`` its normalised distance.
+        """
+        sources = np.asarray(sources, dtype=np.int64)
+        dist, _, src = csgraph.dijkstra(self.graph, directed=True, indices=sources, min_only=True,
+                                        return_predecessors=True)
+        lookup = np.full(self.n_vertices, -1, dtype=np.int64)
+        lookup[sources[::-1]] = np.arange(len(sources))[::-1]  # first occurrence wins for repeated sources
+        return lookup[src], dist / self.diameter
+
+    def clear(self) -> None:
+        """Drop the cached rows (the diameter estimate is kept)."""
+        keep = self.__dict__.get("diameter")
+        self._rows.clear()
+        if keep is not None:
+            self.__dict__["diameter"] = keep
+
+
+def geodesic_distances(mesh, sources) -> np.ndarray:
+    """One-shot normalised Dijkstra rows: ``[s, nv]`` float64 from each of ``sources`` to every vertex."""
+    return MeshGeodesics(mesh).normalized_rows(sources)

@@ -1,0 +1,300 @@
+"""The whole method in one screen: `match` runs the stages of the paper in order and times each.
+
+    mesh -> geodesics -> base vertices -> spectral embedding -> sign flips -> assignment -> greedy -> measures
+
+NumPy/SciPy (meshes, Dijkstra, sampling) meets JAX (everything after) at one boundary: the float64 base distance
+matrices are padded to a bucket size, cast once to JAX's default float, and handed to the jitted kernels.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from contextlib import contextmanager
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .assignment import combined_cost, hungarian, l2_cost, linear_assignment, patch_curvature
+from .config import MatchConfig
+from .cost import isometry_measures
+from .embedding import spectral_embedding
+from .errors import GroundTruthError
+from .geodesics import MeshGeodesics
+from .greedy import greedy
+from .groundtruth import VertexMap, parse_ground_truth, true_images
+from .mesh import load_mesh
+from .metrics import ground_truth_measures, orientation_agreement
+from .sampling import Bases, bases_for_count, sample_bases
+from .signflip import align_signs
+
+__all__ = ["MatchResult", "match", "prepare", "bucket_size"]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MatchResult:
+    """A base-to-base correspondence and its measures. Distances are in units of r unless named ``_norm``.
+
+    Attributes:
+      source_bases, target_bases: ``[n]``, ``[m]`` base vertices, indices in each input file's own vertex order.
+      perm: ``[n]`` matched target base (index into ``target_bases``) of each source base after greedy, -1 if none.
+      perm_initial: ``[n]`` the same for the initial (spectral + Hungarian) matching.
+      radius: the patch radius r (normalised by the maximum geodesic distance).
+      d_iso_initial, d_iso: D_iso (Eq. 1) before and after greedy, in units of r.
+      v_iso_max_initial, v_iso_max: the worst v_iso (Eq. 2), in units of r.
+      d_iso_trace: D_iso per sweep (units of r), fixed length ``max_sweeps + 1``.
+      n_sweeps: greedy sweeps used; converged: whether the last sweep changed nothing.
+      signs: ``[k]`` the chosen sign pattern; sign_scores: ``[2^k]`` L for every pattern.
+      orientation_initial, orientation: fraction of base triples whose orientation the map keeps (near 0: a
+        whole-body left/right flip).
+      ground_truth: None, or a dict with d_ground, v_ground_max, d_ground_floor (units of r) before and after greedy.
+      timings: seconds per stage.
+      D_src, D_tgt: ``[n, n]``, ``[m, m]`` normalised base distance matrices (float64).
+      config: the `MatchConfig` used.
+    """
+
+    source_bases: np.ndarray
+    target_bases: np.ndarray
+    perm: np.ndarray
+    perm_initial: np.ndarray
+    radius: float
+    d_iso_initial: float
+    d_iso: float
+    v_iso_max_initial: float
+    v_iso_max: float
+    d_iso_trace: np.ndarray
+    n_sweeps: int
+    converged: bool
+    signs: np.ndarray
+    sign_scores: np.ndarray
+    orientation_initial: float
+    orientation: float
+    ground_truth: dict | None
+    timings: dict
+    D_src: np.ndarray
+    D_tgt: np.ndarray
+    config: MatchConfig
+
+    @property
+    def matches(self) -> np.ndarray:
+        """``[c, 2]`` (source vertex, target vertex) pairs after greedy, in the input files' vertex order."""
+        ok = self.perm >= 0
+        return np.stack([self.source_bases[ok], self.target_bases[self.perm[ok]]], axis=1)
+
+    @property
+    def unmatched_source(self) -> np.ndarray:
+        """Source base vertices left without a target (the surplus when there are more source than target bases)."""
+        return self.source_bases[self.perm < 0]
+
+    def to_dict(self) -> dict:
+        """A JSON-ready summary (what ``isojax match -o OUT.json`` writes)."""
+        d = {
+            "source_bases": self.source_bases.tolist(),
+            "target_bases": self.target_bases.tolist(),
+            "matches": self.matches.tolist(),
+            "unmatched_source": self.unmatched_source.tolist(),
+            "radius": self.radius,
+            "n_source_bases": len(self.source_bases),
+            "n_target_bases": len(self.target_bases),
+            "d_iso_initial": self.d_iso_initial,
+            "d_iso": self.d_iso,
+            "v_iso_max_initial": self.v_iso_max_initial,
+            "v_iso_max": self.v_iso_max,
+            "d_iso_trace": self.d_iso_trace.tolist(),
+            "n_sweeps": self.n_sweeps,
+            "converged": self.converged,
+            "signs": self.signs.tolist(),
+            "orientation_initial": self.orientation_initial,
+            "orientation": self.orientation,
+            "units": "distances in units of the patch radius r; r is a fraction of the maximum geodesic distance",
+            "config": dataclasses.asdict(self.config),
+            "timings": self.timings,
+        }
+        if self.ground_truth is not None:
+            d.update(self.ground_truth)
+        return d
+
+
+class _Timer:
+    def __init__(self):
+        self.t = {}
+
+    @contextmanager
+    def __call__(self, name):
+        t0 = time.perf_counter()
+        yield
+        self.t[name] = self.t.get(name, 0.0) + time.perf_counter() - t0
+
+
+def bucket_size(n: int, step: int = 16) -> int:
+    """The padded size used for ``n`` bases: the next multiple of ``step``, so pairs of similar size share kernels."""
+    return int(-(-n // step) * step)
+
+
+def _as_geodesics(x, config: MatchConfig) -> MeshGeodesics:
+    if isinstance(x, MeshGeodesics):
+        return x
+    return MeshGeodesics(load_mesh(x, largest_component=config.largest_component,
+                                   allow_nonmanifold=config.allow_nonmanifold))
+
+
+def prepare(source, target, config: MatchConfig = MatchConfig()):
+    """Load both shapes and build their geodesic solvers (`MeshGeodesics`); reuse them across many `match` calls."""
+    return _as_geodesics(source, config), _as_geodesics(target, config)
+
+
+def _sample(geo_src, geo_tgt, config: MatchConfig) -> tuple[Bases, Bases]:
+    need = config.k + 1  # the embedding needs more bases than eigenvectors
+    if config.n_bases is not None:
+        b_src = bases_for_count(geo_src, config.n_bases, rule=config.sampling, seed=config.seed, min_bases=need)
+    else:
+        b_src = sample_bases(geo_src, config.radius, rule=config.sampling, seed=config.seed, min_bases=need)
+    # Same radius on both shapes, independent choices (seed + 1), as the paper samples each shape on its own.
+    b_tgt = sample_bases(geo_tgt, b_src.radius, rule=config.sampling, seed=config.seed + 1, min_bases=need)
+    return b_src, b_tgt
+
+
+def _pad(D: np.ndarray, size: int, dtype) -> tuple[jax.Array, jax.Array]:
+    n = len(D)
+    P = np.zeros((size, size), dtype=np.float64)
+    P[:n, :n] = D
+    return jnp.asarray(P, dtype=dtype), jnp.asarray(np.arange(size) < n)
+
+
+def _gt_in_loaded_indices(gt: VertexMap, mesh_src, mesh_tgt) -> VertexMap:
+    """Re-index a file-order map onto the loaded meshes (which may have dropped small components)."""
+
+    def remap(idx, mesh):
+        lookup = np.full(mesh.n_input_vertices, -1, dtype=np.int64)
+        lookup[mesh.vertex_index] = np.arange(mesh.n_vertices)
+        return lookup[idx]
+
+    s, t = remap(gt.src, mesh_src), remap(gt.tgt, mesh_tgt)
+    keep = (s >= 0) & (t >= 0)
+    if not keep.any():
+        raise GroundTruthError(f"{gt.description}: no ground-truth pair lies on the kept components of both meshes")
+    return VertexMap(s[keep], t[keep], gt.description)
+
+
+def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=None) -> MatchResult:
+    """Correspondence between the base vertices of two nearly isometric shapes (Sahillioglu & Yemez 2010).
+
+    Args:
+      source, target: a mesh file path, a ``trimesh.Trimesh``, ``(V, F)`` arrays, a `Mesh`, or a `MeshGeodesics`
+        (whose cached Dijkstra rows are then reused).
+      config: `MatchConfig`; the defaults are the paper's.
+      ground_truth: optional: ``"identity"``, a MAP.txt path, ``"SRC.vts,TGT.vts"``, a pair of .vts paths or a
+        `VertexMap`, in the input files' vertex order. Adds D_ground, v_ground* and the floor to the result.
+
+    Returns:
+      `MatchResult`.
+    """
+    tm = _Timer()
+    with tm("load"):
+        geo_src, geo_tgt = prepare(source, target, config)
+    with tm("diameter"):
+        _ = geo_src.diameter, geo_tgt.diameter
+    with tm("sampling"):
+        b_src, b_tgt = _sample(geo_src, geo_tgt, config)
+    with tm("base_geodesics"):
+        D_src_np = geo_src.pairwise(b_src.base_idx)
+        D_tgt_np = geo_tgt.pairwise(b_tgt.base_idx)
+    n, m = b_src.n, b_tgt.n
+    size = bucket_size(max(n, m))
+    dtype = jax.dtypes.canonicalize_dtype(np.float64)  # float32 unless the user enabled x64
+
+    with tm("embedding"):
+        D_src, mask_src = _pad(D_src_np, size, dtype)
+        D_tgt, mask_tgt = _pad(D_tgt_np, size, dtype)
+        emb = jax.vmap(lambda D, msk: spectral_embedding(D, msk, sigma=config.sigma, k=config.k))(
+            jnp.stack([D_src, D_tgt]), jnp.stack([mask_src, mask_tgt])
+        )
+        jax.block_until_ready(emb)
+    with tm("sign_flips"):
+        sf = align_signs(emb.coords[0], emb.coords[1], mask_src, mask_tgt, chunk_size=config.sign_chunk)
+        C = l2_cost(emb.coords[0] * sf.signs, emb.coords[1])
+        if config.cost == "l2+curvature":
+            k_src = patch_curvature(geo_src.mesh, b_src, geo_src.diameter)
+            k_tgt = patch_curvature(geo_tgt.mesh, b_tgt, geo_tgt.diameter)
+            kc = np.zeros((size, size))
+            kc[:n, :m] = np.abs(k_src[:, None] - k_tgt[None, :])
+            C = combined_cost(C, jnp.asarray(kc, dtype), *config.curvature_weights, mask_src, mask_tgt)
+        jax.block_until_ready(C)
+    with tm("assignment"):
+        if config.assignment == "scipy":
+            perm0 = jnp.asarray(linear_assignment(np.asarray(C), np.asarray(mask_src), np.asarray(mask_tgt)),
+                                jnp.int32)
+        else:
+            perm0 = hungarian(C, mask_src, mask_tgt)
+        jax.block_until_ready(perm0)
+    with tm("greedy"):
+        if config.greedy == "off":
+            perm = perm0
+            trace = jnp.full(config.max_sweeps + 1, jnp.nan)
+            n_sweeps, converged = 0, True
+        else:
+            g = greedy(D_src, D_tgt, perm0, mask_src, mask_tgt, radius=b_src.radius,
+                       neighbor_factor=config.neighbor_factor, tol=config.tol, mode=config.greedy,
+                       moves=config.moves, max_sweeps=config.max_sweeps, max_neighbors=config.max_neighbors,
+                       max_ties=config.max_ties)
+            perm, trace, n_sweeps, converged = g.perm, g.d_iso_trace, int(g.n_sweeps), bool(g.converged)
+        jax.block_until_ready(perm)
+    with tm("measures"):
+        meas = jax.vmap(isometry_measures, in_axes=(None, None, 0, None))(D_src, D_tgt, jnp.stack([perm0, perm]),
+                                                                         mask_src)
+        meas = jax.tree_util.tree_map(np.asarray, meas)
+        perm0_np, perm_np = np.asarray(perm0)[:n].astype(np.int64), np.asarray(perm)[:n].astype(np.int64)
+        r = b_src.radius
+        if config.greedy == "off":
+            trace = np.full(config.max_sweeps + 1, meas.d_iso[0])
+        gt_out = None
+        if ground_truth is not None:
+            gt_out = _ground_truth_block(ground_truth, geo_src, geo_tgt, b_src, b_tgt, perm0_np, perm_np, r)
+    with tm("orientation"):
+        cut = config.neighbor_factor * r
+        Vs, Fs, Vt, Ft = geo_src.mesh.vertices, geo_src.mesh.faces, geo_tgt.mesh.vertices, geo_tgt.mesh.faces
+        orient0 = orientation_agreement(Vs, Fs, b_src.base_idx, Vt, Ft, b_tgt.base_idx, perm0_np, D_src_np, cut)
+        orient = orientation_agreement(Vs, Fs, b_src.base_idx, Vt, Ft, b_tgt.base_idx, perm_np, D_src_np, cut)
+    timings = dict(tm.t)
+    timings["total"] = sum(tm.t.values())
+    return MatchResult(
+        source_bases=geo_src.mesh.vertex_index[b_src.base_idx],
+        target_bases=geo_tgt.mesh.vertex_index[b_tgt.base_idx],
+        perm=perm_np,
+        perm_initial=perm0_np,
+        radius=r,
+        d_iso_initial=float(meas.d_iso[0]) / r,
+        d_iso=float(meas.d_iso[1]) / r,
+        v_iso_max_initial=float(meas.v_iso_max[0]) / r,
+        v_iso_max=float(meas.v_iso_max[1]) / r,
+        d_iso_trace=np.asarray(trace, dtype=np.float64) / r,
+        n_sweeps=n_sweeps,
+        converged=converged,
+        signs=np.asarray(sf.signs),
+        sign_scores=np.asarray(sf.scores),
+        orientation_initial=orient0,
+        orientation=orient,
+        ground_truth=gt_out,
+        timings=timings,
+        D_src=D_src_np,
+        D_tgt=D_tgt_np,
+        config=config,
+    )
+
+
+def _ground_truth_block(spec, geo_src, geo_tgt, b_src, b_tgt, perm0, perm, r) -> dict:
+    gt = parse_ground_truth(spec, geo_src.mesh.n_input_vertices, geo_tgt.mesh.n_input_vertices)
+    gt = _gt_in_loaded_indices(gt, geo_src.mesh, geo_tgt.mesh)
+    images, reach = true_images(gt, geo_src, b_src.base_idx)
+    G = geo_tgt.normalized_rows(b_tgt.base_idx)[:, images].T  # [n, m]: true image of s_i to target base j
+    out = {"ground_truth": gt.description, "gt_extension_max": float(reach.max()) / r}
+    for tag, p in (("_initial", perm0), ("", perm)):
+        g = ground_truth_measures(jnp.asarray(G), jnp.asarray(p))
+        out["d_ground" + tag] = float(g.d_ground) / r
+        out["v_ground_max" + tag] = float(g.v_ground_max) / r
+        if tag == "":
+            out["d_ground_floor"] = float(g.floor) / r
+            out["n_scored"] = int(g.n_scored)
+    return out
+

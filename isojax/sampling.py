@@ -1,0 +1,152 @@
+"""Stage 3 (Sec. 3): base vertices, the centres of patches of geodesic radius r.
+
+A base is chosen among the unmarked vertices, every vertex within r of it is marked (a Dijkstra cut off at r), and
+this repeats until no vertex is unmarked. Bases are therefore more than r apart and their patches (which may overlap)
+cover the surface. Hands `Bases` (indices, radius, patch members) to the distance matrix and the curvature term.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import numpy as np
+
+from .errors import ConfigError
+from .geodesics import MeshGeodesics
+
+__all__ = ["Bases", "sample_bases", "bases_for_count"]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Bases:
+    """Base vertices of one mesh and their patches.
+
+    Attributes:
+      base_idx: ``[n]`` vertex indices of the bases, in the order they were chosen.
+      radius: the patch radius r, normalised by the mesh's maximum geodesic distance.
+      patch_indptr: ``[n + 1]`` offsets into ``patch_indices`` (CSR layout).
+      patch_indices: the vertices of patch ``i`` are ``patch_indices[patch_indptr[i]:patch_indptr[i + 1]]``.
+      rule: the rule that chose the next base.
+    """
+
+    base_idx: np.ndarray
+    radius: float
+    patch_indptr: np.ndarray
+    patch_indices: np.ndarray
+    rule: str
+
+    @property
+    def n(self) -> int:
+        return len(self.base_idx)
+
+    def patch(self, i: int) -> np.ndarray:
+        """Vertex indices within r of base ``i``."""
+        return self.patch_indices[self.patch_indptr[i] : self.patch_indptr[i + 1]]
+
+
+def sample_bases(
+    geo: MeshGeodesics,
+    radius: float,
+    *,
+    rule: Literal["random", "lowest", "fps"] = "random",
+    seed: int = 0,
+    min_bases: int = 2,
+) -> Bases:
+    """Base vertices with patches of normalised radius ``radius`` (Sec. 3).
+
+    Args:
+      geo: the mesh's `MeshGeodesics`.
+      radius: patch radius as a fraction of the maximum geodesic distance.
+      rule: how the next base is picked among the unmarked vertices: ``"random"`` (uniform, seeded), ``"lowest"`` (the
+        lowest index: the paper's reproducible protocol; it depends on the vertex order) or ``"fps"`` (the unmarked
+        vertex farthest from the bases so far; its full Dijkstra rows are cached and reused for the distance matrix).
+        The first base is random for ``"random"`` and ``"fps"`` and vertex 0 for ``"lowest"``.
+      seed: seed of the random choices.
+      min_bases: raise `ConfigError` if fewer bases result.
+
+    Returns:
+      `Bases`.
+    """
+    if not 0.0 < radius < 1.0:
+        raise ConfigError(f"{geo.mesh.name}: radius={radius} must be in (0, 1) (a fraction of the maximum geodesic "
+                          "distance; the paper uses about 0.1)")
+    r_abs = float(radius) * geo.diameter
+    nv = geo.n_vertices
+    rng = np.random.default_rng(seed)
+    bases, patches = [], []
+    if rule in ("random", "lowest"):
+        # Walking a fixed order and skipping marked vertices picks, at each step, the first unmarked vertex of that
+        # order: for a uniformly random order this is a uniform choice among the unmarked vertices.
+        order = rng.permutation(nv) if rule == "random" else np.arange(nv)
+        marked = np.zeros(nv, dtype=bool)
+        pos = 0
+        while True:
+            while pos < nv and marked[order[pos]]:
+                pos += 1
+            if pos == nv:
+                break
+            b = int(order[pos])
+            idx, _ = geo.ball(b, r_abs)
+            marked[idx] = True
+            bases.append(b)
+            patches.append(idx)
+    elif rule == "fps":
+        b = int(rng.integers(nv))
+        mind = np.full(nv, np.inf)
+        while True:
+            row = geo.rows([b])[0]
+            np.minimum(mind, row, out=mind)
+            bases.append(b)
+            patches.append(np.flatnonzero(row <= r_abs))
+            b = int(np.argmax(mind))
+            if mind[b] <= r_abs:
+                break
+    else:
+        raise ConfigError(f"sampling rule {rule!r} must be 'random', 'lowest' or 'fps'")
+    if len(bases) < min_bases:
+        raise ConfigError(
+            f"{geo.mesh.name}: radius {radius:g} gives {len(bases)} base vertex(es), at least {min_bases} are needed; "
+            "use a smaller radius (--radius, the paper uses about 0.1) or ask for a count (--n-bases 50)"
+        )
+    sizes = np.array([len(p) for p in patches], dtype=np.int64)
+    indptr = np.concatenate([[0], np.cumsum(sizes)])
+    return Bases(
+        base_idx=np.asarray(bases, dtype=np.int64),
+        radius=float(radius),
+        patch_indptr=indptr,
+        patch_indices=np.concatenate(patches).astype(np.int64),
+        rule=rule,
+    )
+
+
+def bases_for_count(
+    geo: MeshGeodesics,
+    n_bases: int,
+    *,
+    rule: Literal["random", "lowest", "fps"] = "random",
+    seed: int = 0,
+    min_bases: int = 2,
+    max_iter: int = 8,
+) -> Bases:
+    """Base vertices for about ``n_bases`` bases: the radius is searched, the rest is `sample_bases`.
+
+    The count falls roughly as 1 / r^2, so each step rescales r by sqrt(count / n_bases), starting from the radius
+    whose disc area is the mesh's area divided by ``n_bases``. It stops within 5% of the goal (or 1 base) and otherwise
+    returns the closest of ``max_iter`` tries.
+    """
+    if n_bases < min_bases:
+        raise ConfigError(f"n_bases={n_bases} must be at least {min_bases}")
+    r = float(np.sqrt(geo.mesh.area / (np.pi * n_bases))) / geo.diameter
+    best = None
+    for _ in range(max_iter):
+        r = float(np.clip(r, 1e-4, 0.99))
+        b = sample_bases(geo, r, rule=rule, seed=seed, min_bases=1)
+        if best is None or abs(b.n - n_bases) < abs(best.n - n_bases):
+            best = b
+        if abs(b.n - n_bases) <= max(1, 0.05 * n_bases):
+            break
+        r *= float(np.sqrt(b.n / n_bases))
+    if best.n < min_bases:
+        raise ConfigError(f"{geo.mesh.name}: no radius gives {n_bases} bases (got {best.n}); ask for more bases")
+    return best

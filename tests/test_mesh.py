@@ -1,0 +1,566 @@
+"""Tests of isojax.mesh: reading files and arrays, every validation check, and the mesh's derived quantities.
+
+Meshes are made in code; files are written to ``tmp_path``. Vertex-order tests write OBJ/OFF with a writer of our own
+(17 significant digits) so the arrays read back can be compared exactly with the arrays written.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from isojax.errors import ComponentError, MeshError, MeshFileError, NonManifoldError
+from isojax.mesh import Mesh, edge_graph, load_mesh
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Small meshes and writers
+
+
+def tetra() -> tuple[np.ndarray, np.ndarray]:
+    """A closed tetrahedron: ``V`` [4, 3], ``F`` [4, 3], outward winding."""
+    V = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    return V, F
+
+
+def strip(offset=(10.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """An open strip of 4 triangles over 6 vertices (same face count as `tetra`, more vertices)."""
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0, 2, 0], [1, 2, 0]], dtype=float) + offset
+    F = np.array([[0, 1, 2], [1, 3, 2], [2, 3, 4], [3, 5, 4]])
+    return V, F
+
+
+def fin() -> tuple[np.ndarray, np.ndarray]:
+    """Three triangles sharing the edge (0, 1): one non-manifold edge."""
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1]], dtype=float)
+    F = np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]])
+    return V, F
+
+
+def ico(subdivisions: int = 2) -> trimesh.Trimesh:
+    return trimesh.creation.icosphere(subdivisions=subdivisions)
+
+
+def stack(*parts: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Concatenate (V, F) parts into one disconnected mesh."""
+    Vs, Fs, offset = [], [], 0
+    for V, F in parts:
+        Vs.append(V)
+        Fs.append(F + offset)
+        offset += len(V)
+    return np.concatenate(Vs), np.concatenate(Fs)
+
+
+def permuted(V: np.ndarray, F: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The same surface with its vertices stored in a random order."""
+    perm = np.random.default_rng(seed).permutation(len(V))  # new vertex k is old vertex perm[k]
+    inv = np.argsort(perm)
+    return V[perm], inv[F]
+
+
+def write_obj(path: Path, V, F) -> Path:
+    lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in V] + ["f " + " ".join(str(i + 1) for i in f) for f in F]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def write_off(path: Path, V, F) -> Path:
+    lines = ["OFF", f"{len(V)} {len(F)} 0"] + [f"{x:.17g} {y:.17g} {z:.17g}" for x, y, z in V]
+    lines += [f"{len(f)} " + " ".join(str(i) for i in f) for f in F]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def check_message(err: pytest.ExceptionInfo, name: str, *fragments: str) -> str:
+    """The message is one line ``"{name}: {problem}; {fix}"`` and contains every fragment."""
+    msg = str(err.value)
+    assert "\n" not in msg, msg
+    assert msg.startswith(f"{name}: "), msg
+    assert "; " in msg, msg
+    for frag in fragments:
+        assert frag in msg, f"{frag!r} not in {msg!r}"
+    return msg
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Round trips and vertex order
+
+
+@pytest.mark.parametrize("ext", ["off", "ply", "obj"])
+def test_trimesh_export_round_trip(tmp_path, ext):
+    m = ico()
+    path = tmp_path / f"sphere.{ext}"
+    m.export(path)
+    mesh = load_mesh(path)
+    assert mesh.name == os.fspath(path)
+    np.testing.assert_allclose(mesh.vertices, m.vertices, atol=1e-7)  # OBJ/OFF export rounds to ~8 digits
+    np.testing.assert_array_equal(mesh.faces, m.faces)
+    np.testing.assert_array_equal(mesh.vertex_index, np.arange(len(m.vertices)))
+    assert mesh.n_input_vertices == len(m.vertices)
+
+
+def test_stl_has_no_shared_vertices_so_duplicate_error(tmp_path):
+    # trimesh's STL reader keeps 3 vertices per face even with process=False, so every corner is a duplicate.
+    m = ico(1)
+    path = tmp_path / "sphere.stl"
+    m.export(path)
+    assert len(trimesh.load(path, process=False).vertices) == 3 * len(m.faces)
+    with pytest.raises(MeshError, match="duplicate vertices") as err:
+        load_mesh(path)
+    n_dup = 3 * len(m.faces) - len(m.vertices)
+    check_message(err, os.fspath(path), f"{n_dup} duplicate vertices", "STL", "merge_vertices")
+
+
+@pytest.mark.parametrize("writer", [write_obj, write_off], ids=["obj", "off"])
+def test_vertex_order_preserved_exactly(tmp_path, writer):
+    V, F = permuted(ico().vertices, ico().faces, seed=1)
+    path = writer(tmp_path / f"shuffled.{writer.__name__[-3:]}", V, F)
+    mesh = load_mesh(path)
+    np.testing.assert_array_equal(mesh.vertices, V)
+    np.testing.assert_array_equal(mesh.faces, F)
+
+
+def test_obj_unreferenced_vertex_is_not_silently_dropped(tmp_path):
+    # trimesh's OBJ reader drops unreferenced vertices (shifting later indices) unless maintain_order=True.
+    V, F = tetra()
+    V = np.insert(V, 1, [5.0, 5.0, 5.0], axis=0)
+    F = np.where(F >= 1, F + 1, F)
+    path = write_obj(tmp_path / "unref.obj", V, F)
+    with pytest.raises(MeshError, match="unreferenced") as err:
+        load_mesh(path)
+    check_message(err, os.fspath(path), "1 unreferenced vertices", "vertices 1", "largest_component=True")
+    mesh = load_mesh(path, largest_component=True)
+    np.testing.assert_array_equal(mesh.vertex_index, [0, 2, 3, 4])
+    assert mesh.n_input_vertices == 5
+    np.testing.assert_array_equal(mesh.vertices, V[mesh.vertex_index])
+    np.testing.assert_array_equal(mesh.vertex_index[mesh.faces], F)
+
+
+def test_quad_files_are_triangulated_by_trimesh(tmp_path):
+    # A cube of 6 quads: trimesh fan-triangulates each quad, the 8 vertices keep their order.
+    V = np.array([[x, y, z] for x in (0.0, 1.0) for y in (0.0, 1.0) for z in (0.0, 1.0)])
+    quads = np.array([[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]])
+    for writer, ext in [(write_obj, "obj"), (write_off, "off")]:
+        mesh = load_mesh(writer(tmp_path / f"cube.{ext}", V, quads))
+        assert mesh.n_faces == 12
+        np.testing.assert_array_equal(mesh.vertices, V)
+        assert np.isclose(mesh.area, 6.0)
+
+
+def test_array_trimesh_and_mesh_sources():
+    V, F = tetra()
+    mesh = load_mesh((V, F))
+    assert mesh.name == "<array>"
+    assert load_mesh([V.tolist(), F.tolist()]).n_faces == 4
+    assert load_mesh(trimesh.Trimesh(V, F, process=False)).name == "<trimesh>"
+    assert load_mesh(mesh) is mesh
+    renamed = load_mesh(mesh, name="src")
+    assert renamed.name == "src" and renamed.vertices is mesh.vertices
+    assert load_mesh((V, F), name="mine.off").name == "mine.off"
+
+
+def test_scene_of_meshes_is_concatenated(tmp_path):
+    # trimesh reads a GLB as a Scene; its meshes are stacked in scene order (here two components).
+    scene = trimesh.Scene([trimesh.Trimesh(*tetra(), process=False), trimesh.Trimesh(*strip(), process=False)])
+    path = tmp_path / "scene.glb"
+    scene.export(path)
+    with pytest.raises(ComponentError):
+        load_mesh(path)
+    mesh = load_mesh(path, largest_component=True)
+    np.testing.assert_allclose(mesh.vertices, strip()[0])
+
+
+def test_arrays_are_read_only_float64_int64():
+    mesh = load_mesh(tetra())
+    assert mesh.vertices.dtype == np.float64 and mesh.vertices.flags.c_contiguous
+    assert mesh.faces.dtype == np.int64 and mesh.vertex_index.dtype == np.int64
+    for a in (mesh.vertices, mesh.faces, mesh.vertex_index, mesh.edges, mesh.edge_lengths, mesh.face_areas):
+        with pytest.raises(ValueError):
+            a[0] = 0
+    V, F = tetra()
+    load_mesh((V, F))
+    assert V.flags.writeable and F.flags.writeable  # the caller's arrays are copied, not frozen
+
+
+def test_float_faces_with_whole_values_are_accepted():
+    V, F = tetra()
+    np.testing.assert_array_equal(load_mesh((V, F.astype(float))).faces, F)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Every validation check fires, with the name and a fix in the message
+
+
+def test_file_missing(tmp_path):
+    path = tmp_path / "nope.off"
+    with pytest.raises(MeshFileError) as err:
+        load_mesh(path)
+    check_message(err, os.fspath(path), "no such file", "check the path")
+
+
+def test_file_is_directory(tmp_path):
+    with pytest.raises(MeshFileError) as err:
+        load_mesh(tmp_path)
+    check_message(err, os.fspath(tmp_path), "directory", "OFF")
+
+
+def test_file_empty(tmp_path):
+    path = tmp_path / "empty.obj"
+    path.touch()
+    with pytest.raises(MeshFileError) as err:
+        load_mesh(path)
+    check_message(err, os.fspath(path), "0 bytes", "re-export")
+
+
+def test_file_holds_no_geometry(tmp_path):
+    path = tmp_path / "comment.obj"
+    path.write_text("# nothing but a comment\n")
+    with pytest.raises(MeshFileError) as err:
+        load_mesh(path)
+    check_message(err, os.fspath(path), "no geometry")
+
+
+@pytest.mark.parametrize("fname", ["mesh.xyzw", "mesh"])
+def test_file_unknown_format(tmp_path, fname):
+    path = tmp_path / fname
+    path.write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")
+    with pytest.raises(MeshFileError) as err:
+        load_mesh(path)
+    check_message(err, os.fspath(path), "convert it to OFF")
+
+
+@pytest.mark.parametrize(
+    ("fname", "content"),
+    [
+        ("garbage.off", "this is not\nan OFF file\n"),
+        (
+            "truncated.ply",
+            "ply\nformat binary_little_endian 1.0\nelement vertex 100\nproperty float x\nend_header\n\x01",
+        ),
+        ("out_of_range.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n"),
+        ("out_of_range.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 9\n"),
+    ],
+)
+def test_file_corrupt(tmp_path, fname, content):
+    path = tmp_path / fname
+    path.write_text(content)
+    with pytest.raises(MeshFileError) as err:
+        load_mesh(path)
+    check_message(err, os.fspath(path), "trimesh could not read it", "valid OFF, PLY, OBJ or STL")
+
+
+@pytest.mark.parametrize(
+    ("fname", "content"),
+    [("points.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\n"), ("points.off", "OFF\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n")],
+)
+def test_point_cloud_file(tmp_path, fname, content):
+    path = tmp_path / fname
+    path.write_text(content)
+    with pytest.raises(MeshError) as err:
+        load_mesh(path)
+    check_message(err, os.fspath(path), "point cloud", "reconstruct a surface")
+
+
+@pytest.mark.parametrize(
+    ("V", "F", "fragments"),
+    [
+        (tetra()[0], np.zeros((0, 3), dtype=int), ["point cloud", "triangle mesh"]),
+        (tetra()[0], None, ["point cloud"]),
+        (tetra()[0], np.array([[0, 1, 2, 3]]), ["shape (1, 4)", "triangulate_quads"]),
+        (tetra()[0], np.array([0, 1, 2]), ["shape (3,)", "[m, 3]"]),
+        (np.zeros((0, 3)), tetra()[1], ["no vertices", "[n, 3]"]),
+        (tetra()[0][:, :2], tetra()[1], ["shape (4, 2)", "[n, 3]"]),
+        ([[0, 0, 0], [1, 0]], tetra()[1], ["not an [n, 3] array", "[n, 3]"]),
+        (np.array([["a", "b", "c"]] * 4), tetra()[1], ["dtype <U1", "float array"]),
+        (tetra()[0], tetra()[1].astype(complex), ["dtype complex128", "integer array"]),
+    ],
+    ids=["no-faces", "faces-none", "quads", "faces-1d", "no-vertices", "V-2d", "V-ragged", "V-str", "F-complex"],
+)
+def test_not_a_triangle_mesh(V, F, fragments):
+    with pytest.raises(MeshError) as err:
+        load_mesh((V, F))
+    check_message(err, "<array>", *fragments)
+
+
+def test_nan_coordinates(tmp_path):
+    V, F = tetra()
+    V[2, 1] = np.nan
+    V[3, 0] = np.inf
+    with pytest.raises(MeshError) as err:
+        load_mesh((V, F), name="src.off")
+    check_message(err, "src.off", "2 of 4 vertices", "NaN or infinite", "vertices 2, 3", "fix or remove")
+    path = write_off(tmp_path / "nan.off", V, F)
+    with pytest.raises(MeshError) as err:
+        load_mesh(path)
+    check_message(err, os.fspath(path), "NaN or infinite")
+
+
+@pytest.mark.parametrize(
+    ("F", "fragments"),
+    [
+        (np.array([[0, 2, 1], [0, 1, 7]]), ["max 7", "4 vertices", "[0, 4)"]),
+        (np.array([[0, 2, 1], [0, 1, -1]]), ["min -1", "4 vertices"]),
+        (np.array([[1, 3, 2], [1, 2, 4], [1, 4, 3], [2, 3, 4]]), ["max 4", "1-based: subtract 1"]),
+        (np.array([[0, 2, 1], [0, 1, 2.5]]), ["non-integer", "faces 1", "integer array"]),
+        (np.array([[0, 2, 1], [0, 1, np.nan]]), ["non-integer", "faces 1"]),
+    ],
+    ids=["too-big", "negative", "one-based", "fractional", "nan"],
+)
+def test_face_indices(F, fragments):
+    with pytest.raises(MeshError) as err:
+        load_mesh((tetra()[0], F))
+    check_message(err, "<array>", *fragments)
+
+
+def test_degenerate_faces(tmp_path):
+    V, F = tetra()
+    F_rep = np.concatenate([F, [[0, 1, 1]]])
+    with pytest.raises(MeshError) as err:
+        load_mesh((V, F_rep))
+    check_message(err, "<array>", "1 degenerate faces", "faces 4", "nondegenerate_faces")
+    # Zero area: a face over three collinear vertices (4 lies on the edge 0-1).
+    V_col = np.concatenate([V, [[0.5, 0.0, 0.0]]])
+    F_col = np.concatenate([F, [[0, 1, 4], [1, 0, 4]]])
+    path = write_obj(tmp_path / "collinear.obj", V_col, F_col)
+    with pytest.raises(MeshError) as err:
+        load_mesh(path)
+    check_message(err, os.fspath(path), "2 degenerate faces", "faces 4, 5")
+
+
+def test_duplicate_vertices(tmp_path):
+    V, F = tetra()
+    V = np.concatenate([V, V[:1]])  # vertex 4 sits on vertex 0
+    F = F.copy()
+    F[3] = [1, 2, 3]
+    F[1] = [4, 1, 3]  # one face uses the copy, so nothing is unreferenced
+    with pytest.raises(MeshError) as err:
+        load_mesh((V, F))
+    msg = check_message(err, "<array>", "1 duplicate vertices", "(0, 4)", "merge_vertices", "changes vertex indices")
+    assert "STL" not in msg
+    path = write_off(tmp_path / "dup.off", V, F)
+    with pytest.raises(MeshError) as err:
+        load_mesh(path, largest_component=True)  # duplicates are checked before components are chosen
+    check_message(err, os.fspath(path), "duplicate vertices")
+
+
+def test_interior_coincident_vertices_are_kept():
+    # Two interior vertices at one position (a closed surface touching itself, as in some FAUST remeshings) are not a
+    # seam: every edge still has two faces, so the mesh is accepted with both vertices kept.
+    m = ico(2)
+    V = m.vertices.copy()
+    far = int(np.argmin(V @ V[0]))  # the vertex opposite vertex 0, not adjacent to it
+    V[far] = V[0]
+    mesh = load_mesh((V, m.faces))
+    assert mesh.n_vertices == len(V)
+    assert len(mesh.boundary_edges) == 0
+
+
+def test_negative_zero_counts_as_duplicate():
+    V, F = tetra()
+    V = np.concatenate([V, [[-0.0, 0.0, 0.0]]])
+    F = np.concatenate([F, [[4, 1, 2]]])
+    with pytest.raises(MeshError, match="duplicate"):
+        load_mesh((V, F))
+
+
+def test_unreferenced_vertices():
+    V, F = tetra()
+    V = np.concatenate([V, [[3.0, 3.0, 3.0], [4.0, 4.0, 4.0]]])
+    with pytest.raises(MeshError) as err:
+        load_mesh((V, F), name="tgt.ply")
+    check_message(err, "tgt.ply", "2 unreferenced vertices", "vertices 4, 5", "--largest-component")
+    mesh = load_mesh((V, F), largest_component=True)
+    np.testing.assert_array_equal(mesh.vertex_index, np.arange(4))
+    assert mesh.n_vertices == 4 and mesh.n_input_vertices == 6
+
+
+def test_components_error(tmp_path):
+    a = trimesh.creation.box()
+    b = trimesh.creation.box()
+    b.apply_translation([3.0, 0.0, 0.0])
+    both = trimesh.util.concatenate([a, b])
+    with pytest.raises(ComponentError) as err:
+        load_mesh(both)
+    check_message(err, "<trimesh>", "2 connected components", "one connected surface", "largest_component=True")
+    path = write_off(tmp_path / "target.off", both.vertices, both.faces)
+    with pytest.raises(ComponentError) as err:
+        load_mesh(path)
+    check_message(err, os.fspath(path), "2 connected components", "--largest-component")
+
+
+def test_largest_component_keeps_the_right_vertices():
+    box = trimesh.creation.box()
+    sphere = ico(1)
+    sphere.apply_translation([5.0, 0.0, 0.0])
+    V, F = stack((box.vertices, box.faces), (sphere.vertices, sphere.faces))
+    mesh = load_mesh((V, F), largest_component=True)
+    np.testing.assert_array_equal(mesh.vertex_index, np.arange(8, 8 + 42))
+    np.testing.assert_array_equal(mesh.vertices, sphere.vertices)
+    np.testing.assert_array_equal(mesh.faces, sphere.faces)
+    assert mesh.n_input_vertices == 50
+
+
+def test_largest_component_with_interleaved_vertices():
+    sphere = ico(1)
+    box = trimesh.creation.box()
+    box.apply_translation([5.0, 0.0, 0.0])
+    V, F = permuted(*stack((sphere.vertices, sphere.faces), (box.vertices, box.faces)), seed=3)
+    mesh = load_mesh((V, F), largest_component=True)
+    kept_faces = np.isin(F, mesh.vertex_index).all(axis=1)
+    assert kept_faces.sum() == 80
+    assert np.all(np.diff(mesh.vertex_index) > 0)
+    np.testing.assert_array_equal(mesh.vertices, V[mesh.vertex_index])
+    np.testing.assert_array_equal(mesh.vertex_index[mesh.faces], F[kept_faces])  # faces keep their order too
+    np.testing.assert_allclose(mesh.vertices.max(axis=0), sphere.vertices.max(axis=0))
+
+
+def test_largest_component_ties():
+    # Equal face counts: most vertices wins (the strip), whichever comes first.
+    for parts in [(tetra(), strip()), (strip(), tetra())]:
+        V, F = stack(*parts)
+        mesh = load_mesh((V, F), largest_component=True)
+        assert mesh.n_vertices == 6
+        np.testing.assert_array_equal(mesh.vertices, strip()[0])
+    # Equal faces and vertices: the component with the lowest vertex index wins.
+    V2 = tetra()[0] + [5.0, 0.0, 0.0]
+    V, F = stack((V2, tetra()[1]), tetra())
+    mesh = load_mesh((V, F), largest_component=True)
+    np.testing.assert_array_equal(mesh.vertex_index, np.arange(4))
+    np.testing.assert_array_equal(mesh.vertices, V2)
+
+
+def test_nonmanifold_edges():
+    V, F = fin()
+    with pytest.raises(NonManifoldError) as err:
+        load_mesh((V, F), name="fin.obj")
+    check_message(err, "fin.obj", "1 non-manifold edges", "(0, 1)", "allow_nonmanifold=True")
+    with pytest.warns(UserWarning, match=r"fin\.obj: 1 non-manifold edges .*\(0, 1\).*allow_nonmanifold=True"):
+        mesh = load_mesh((V, F), name="fin.obj", allow_nonmanifold=True)
+    assert mesh.n_faces == 3
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_mesh(tetra())  # no warning for a manifold mesh
+
+
+def test_nonmanifold_edges_are_named_in_input_indices():
+    # A lone triangle (vertices 0-2) before the fin (3-7): the triangle is dropped, the edge is still named (3, 4).
+    triangle = (np.array([[5.0, 0, 0], [6, 0, 0], [5, 1, 0]]), np.array([[0, 1, 2]]))
+    V, F = stack(triangle, fin())
+    with pytest.raises(NonManifoldError) as err:
+        load_mesh((V, F), largest_component=True)
+    check_message(err, "<array>", "1 non-manifold edges", "(3, 4)")
+
+
+def test_open_surface_is_allowed():
+    m = ico(1)
+    mesh = load_mesh((m.vertices, m.faces[1:]))
+    assert len(mesh.boundary_edges) == 3
+    np.testing.assert_array_equal(np.sort(mesh.boundary_edges.ravel()), np.sort(np.repeat(m.faces[0], 2)))
+
+
+def test_bad_source_type():
+    with pytest.raises(MeshError) as err:
+        load_mesh(42)
+    check_message(err, "<input>", "int", "file path")
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Derived quantities
+
+
+def test_tetra_properties():
+    mesh = load_mesh(tetra())
+    np.testing.assert_array_equal(mesh.edges, [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+    r2 = np.sqrt(2.0)
+    np.testing.assert_allclose(mesh.edge_lengths, [1, 1, 1, r2, r2, r2])
+    np.testing.assert_allclose(mesh.face_areas, [0.5, 0.5, 0.5, np.sqrt(3) / 2])
+    assert np.isclose(mesh.area, 1.5 + np.sqrt(3) / 2)
+    np.testing.assert_allclose(mesh.vertex_areas.sum(), mesh.area)
+    np.testing.assert_allclose(mesh.vertex_areas[0], 0.5)
+    # Vertex 0 has three right angles; each other vertex 45 + 45 + 60 degrees.
+    np.testing.assert_allclose(mesh.angle_defects, [np.pi / 2] + [2 * np.pi - (np.pi / 4 + np.pi / 4 + np.pi / 3)] * 3)
+    assert mesh.boundary_edges.shape == (0, 2)
+    assert mesh.n_vertices == 4 and mesh.n_faces == 4
+
+
+def test_angle_defects_match_trimesh_and_gauss_bonnet():
+    m = ico(2)
+    mesh = load_mesh(m)
+    np.testing.assert_allclose(mesh.angle_defects, m.vertex_defects, atol=1e-12)
+    np.testing.assert_allclose(mesh.angle_defects.sum(), 4 * np.pi)  # chi = 2
+    np.testing.assert_allclose(mesh.face_areas, m.area_faces)
+    np.testing.assert_array_equal(mesh.edges, m.edges_unique[np.lexsort(m.edges_unique.T[::-1])])
+    np.testing.assert_allclose(mesh.area, m.area)
+    # Boundary vertices of an open mesh get 2*pi - sum too, as in trimesh.
+    m_open = trimesh.Trimesh(m.vertices, m.faces[5:], process=False)
+    np.testing.assert_allclose(load_mesh(m_open).angle_defects, m_open.vertex_defects, atol=1e-12)
+
+
+def test_to_trimesh_round_trip():
+    V, F = permuted(ico(1).vertices, ico(1).faces)
+    t = load_mesh((V, F)).to_trimesh()
+    np.testing.assert_array_equal(t.vertices, V)
+    np.testing.assert_array_equal(t.faces, F)
+
+
+def test_edge_graph_on_tetrahedron():
+    mesh = load_mesh(tetra())
+    G = edge_graph(mesh)
+    V = tetra()[0]
+    expected = np.zeros((4, 4))
+    for i, j in [(0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)]:
+        expected[i, j] = expected[j, i] = np.linalg.norm(V[i] - V[j])
+    assert G.format == "csr" and G.dtype == np.float64 and G.shape == (4, 4)
+    assert G.nnz == 12
+    np.testing.assert_allclose(G.toarray(), expected)
+
+
+def test_edge_graph_matches_mesh_edges_on_sphere():
+    mesh = load_mesh(ico(2))
+    G = edge_graph(mesh)
+    assert (G != G.T).nnz == 0
+    assert G.nnz == 2 * len(mesh.edges)
+    np.testing.assert_allclose(np.asarray(G[mesh.edges[:, 0], mesh.edges[:, 1]]).ravel(), mesh.edge_lengths)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n_small=st.integers(1, 3))
+def test_largest_component_vertex_index_maps_back(seed, n_small):
+    """A shuffled mix of one sphere and a few tetrahedra: the sphere is found, and vertex_index maps it back."""
+    sphere = ico(1)
+    parts = [(sphere.vertices, sphere.faces)] + [
+        (tetra()[0] + [3.0 * (k + 1), 0, 0], tetra()[1]) for k in range(n_small)
+    ]
+    V, F = permuted(*stack(*parts), seed=seed)
+    mesh = load_mesh((V, F), largest_component=True)
+    assert mesh.n_vertices == 42 and mesh.n_input_vertices == 42 + 4 * n_small
+    np.testing.assert_array_equal(mesh.vertices, V[mesh.vertex_index])
+    assert set(map(tuple, np.sort(mesh.vertex_index[mesh.faces], axis=1))) == set(
+        map(tuple, np.sort(F[np.isin(F, mesh.vertex_index).all(axis=1)], axis=1))
+    )
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# A real mesh
+
+
+def data_dir() -> Path:
+    return Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+
+
+def test_real_mesh_jump():
+    path = data_dir() / "jump" / "1.obj"
+    if not path.is_file():
+        pytest.skip(f"real-mesh data not found at {path} (set ISOJAX_DATA to the shared/data folder)")
+    mesh = load_mesh(path)
+    assert mesh.n_vertices == 15830 and mesh.n_faces == 31660
+    assert isinstance(mesh, Mesh)
+    assert np.isclose(mesh.angle_defects.sum(), 0.0, atol=1e-8)  # genus 1: chi = 0
+    assert len(mesh.boundary_edges) == 0
