@@ -17,6 +17,7 @@ Cost = Literal["l2", "l2+curvature"]
 Assignment = Literal["scipy", "jax"]
 Greedy = Literal["sequential", "batched", "off"]
 Moves = Literal["paper", "swap"]
+Flips = Literal["paper", "orientation"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,6 +44,10 @@ class MatchConfig:
         t_j if that lowers its v_iso; if the second test fails, two sources share t_c). ``"swap"``: the same
         candidate, but s_i and s_i^+ exchange targets only if the exchange as a whole lowers D_iso, so the map stays
         injective.
+      flips: ``"paper"``: the sign pattern with the lowest L is used (Sec. 4). ``"orientation"``: the
+        ``flip_candidates`` lowest-L patterns are each taken through assignment and greedy, and the map with the
+        lowest D_iso among those that keep the surface's orientation is kept (a left/right mirror flip reverses it).
+      flip_candidates: how many sign patterns ``"orientation"`` tries.
       neighbor_factor: base neighbours eta(b) are the other bases within ``neighbor_factor * r`` (2: patches touch).
       max_neighbors: at most this many nearest neighbours per base are kept (a static array size).
       max_ties: at most this many most-voted candidates are compared by v_iso when votes tie.
@@ -64,6 +69,8 @@ class MatchConfig:
     assignment: Assignment = "scipy"
     greedy: Greedy = "sequential"
     moves: Moves = "paper"
+    flips: Flips = "paper"
+    flip_candidates: int = 4
     neighbor_factor: float = 2.0
     max_neighbors: int = 24
     max_ties: int = 8
@@ -93,6 +100,9 @@ class MatchConfig:
         check(self.greedy in ("sequential", "batched", "off"),
               f"greedy={self.greedy!r} must be 'sequential', 'batched' or 'off'")
         check(self.moves in ("paper", "swap"), f"moves={self.moves!r} must be 'paper' or 'swap'")
+        check(self.flips in ("paper", "orientation"), f"flips={self.flips!r} must be 'paper' or 'orientation'")
+        check(1 <= int(self.flip_candidates) <= 2 ** int(self.k),
+              f"flip_candidates={self.flip_candidates} must be in 1..2^k")
         check(float(self.neighbor_factor) > 1.0, f"neighbor_factor={self.neighbor_factor} must exceed 1 (bases are at "
               "least r apart, so a smaller factor leaves every base without neighbours)")
         check(int(self.max_neighbors) >= 1, f"max_neighbors={self.max_neighbors} must be at least 1")

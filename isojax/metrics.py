@@ -19,7 +19,8 @@ __all__ = [
     "oracle_perm",
     "princeton_curve",
     "vertex_normals",
-    "base_triangles",
+    "tangent_directions",
+    "orientation_signs",
     "orientation_agreement",
 ]
 
@@ -107,40 +108,64 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
 
 
-def base_triangles(D: np.ndarray, cutoff: float) -> np.ndarray:
-    """``[t, 3]`` triples (i < j < k) of bases that are pairwise within ``cutoff`` (mutual base neighbours)."""
-    A = (np.asarray(D) <= cutoff) & ~np.eye(len(D), dtype=bool)
-    out = []
-    for i, j in zip(*np.nonzero(np.triu(A, 1)), strict=True):
-        ks = np.flatnonzero(A[i] & A[j])
-        ks = ks[ks > j]
-        out.extend((i, j, k) for k in ks)
-    return np.array(out, dtype=np.int64).reshape(-1, 3)
+def tangent_directions(geo, base_idx, radius: float, ball: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+    """Unit tangent directions at each base toward every other base, and the unit normals at the bases.
+
+    The direction at base a toward base b is where the shortest path from b enters a small geodesic ball around a
+    (radius ``ball * radius``): the ball vertex nearest to b, minus a, projected on a's tangent plane. It follows the
+    surface, so it is meaningful however far b is and however the shape is posed.
+
+    Args:
+      geo: the mesh's `MeshGeodesics` (its cached rows from the bases are used).
+      base_idx: ``[n]`` base vertices.
+      radius: patch radius r, normalised.
+      ball: ball radius as a fraction of r.
+
+    Returns:
+      ``(U, N)``: ``[n, n, 3]`` directions (zero where undefined, e.g. U[a, a]) and ``[n, 3]`` normals.
+    """
+    V = geo.mesh.vertices
+    N = vertex_normals(V, geo.mesh.faces)[base_idx]
+    rows = geo.rows(base_idx)  # [n, nv], cached
+    U = np.zeros((len(base_idx), len(base_idx), 3))
+    for a, va in enumerate(base_idx):
+        idx, _ = geo.ball(int(va), ball * radius * geo.diameter)
+        entry = idx[np.argmin(rows[:, idx], axis=1)]  # [n] where each base's path enters the ball
+        u = V[entry] - V[va]
+        u -= np.outer(u @ N[a], N[a])
+        U[a] = u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300) * (entry != va)[:, None]
+    return U, N
 
 
-def _orientation(P, N, tri):
-    a, b, c = P[tri[:, 0]], P[tri[:, 1]], P[tri[:, 2]]
-    n = N[tri[:, 0]] + N[tri[:, 1]] + N[tri[:, 2]]
-    return np.sign(np.einsum("ij,ij->i", np.cross(b - a, c - a), n))
+def orientation_signs(U: np.ndarray, N: np.ndarray, min_sin: float = 0.2) -> np.ndarray:
+    """``[n, n, n]`` sign of the turn from direction (a -> b) to (a -> c) about a's normal; 0 where b, c are too
+    close in angle (|sin| < ``min_sin``) for the sign to be trusted."""
+    cross = np.cross(U[:, :, None, :], U[:, None, :, :])  # [n, n, n, 3]
+    s = np.einsum("abcx,ax->abc", cross, N)
+    return np.where(np.abs(s) >= min_sin, np.sign(s), 0.0)
 
 
-def orientation_agreement(V_src, F_src, base_src, V_tgt, F_tgt, base_tgt, perm, D_src, cutoff) -> float:
-    """Fraction of mutually neighbouring source base triples whose orientation the map preserves.
+def orientation_agreement(signs_src: np.ndarray, signs_tgt: np.ndarray, perm, D_src, cutoff) -> float:
+    """Fraction of local orientations the map keeps, over triples (a, b, c) with b, c base neighbours of a.
 
-    Each triple's orientation is the sign of its triangle's normal against the mean surface normal of its three
-    bases. A correct map keeps nearly all of them (the fraction is near 1); a whole-body left/right flip is an
-    orientation-reversing isometry and reverses nearly all (near 0). Triples with an unmatched base or two bases on
-    one target are skipped; returns NaN when no triple is left. Needs both meshes consistently wound.
+    A correct map keeps nearly all of them (near 1); a whole-body left/right flip is an orientation-reversing
+    isometry and reverses nearly all (near 0). Pairs with an unmatched base, or whose sign is untrusted on either
+    side, are skipped; NaN if none is left. Needs both meshes consistently wound (normals point outwards on closed
+    meshes whatever the winding, see `vertex_normals`).
+
+    Args:
+      signs_src: ``[n, n, n]`` `orientation_signs` of the source bases.
+      signs_tgt: ``[m, m, m]`` the same for the target bases.
+      perm: ``[n]`` matched target base per source base, -1 for none.
+      D_src: ``[n, n]`` normalised source base distances; cutoff: neighbour radius (2r).
     """
     perm = np.asarray(perm)
-    tri = base_triangles(D_src, cutoff)
-    if len(tri):
-        img = perm[tri]
-        ok = np.all(img >= 0, axis=1) & (img[:, 0] != img[:, 1]) & (img[:, 1] != img[:, 2]) & (img[:, 0] != img[:, 2])
-        tri, img = tri[ok], img[ok]
-    if len(tri) == 0:
-        return float("nan")
-    s_src = _orientation(np.asarray(V_src)[base_src], vertex_normals(V_src, F_src)[base_src], tri)
-    s_tgt = _orientation(np.asarray(V_tgt)[base_tgt], vertex_normals(V_tgt, F_tgt)[base_tgt], img)
-    keep = (s_src != 0) & (s_tgt != 0)
-    return float(np.mean(s_src[keep] == s_tgt[keep])) if keep.any() else float("nan")
+    n = len(perm)
+    nb = (np.asarray(D_src) <= cutoff) & ~np.eye(n, dtype=bool)
+    ok = perm >= 0
+    p = np.where(ok, perm, 0)
+    keep = nb[:, :, None] & nb[:, None, :] & ok[:, None, None] & ok[None, :, None] & ok[None, None, :]
+    s_t = signs_tgt[p[:, None, None], p[None, :, None], p[None, None, :]]
+    s_s = signs_src
+    keep &= (s_s != 0) & (s_t != 0)
+    return float(np.mean(s_s[keep] == s_t[keep])) if keep.any() else float("nan")

@@ -25,9 +25,9 @@ from .geodesics import MeshGeodesics
 from .greedy import greedy
 from .groundtruth import VertexMap, parse_ground_truth, true_images
 from .mesh import load_mesh
-from .metrics import ground_truth_measures, orientation_agreement
+from .metrics import ground_truth_measures, orientation_agreement, orientation_signs, tangent_directions
 from .sampling import Bases, bases_for_count, sample_bases
-from .signflip import align_signs
+from .signflip import align_signs, sign_patterns
 
 __all__ = ["MatchResult", "match", "prepare", "bucket_size"]
 
@@ -48,6 +48,8 @@ class MatchResult:
       signs: ``[k]`` the chosen sign pattern; sign_scores: ``[2^k]`` L for every pattern.
       orientation_initial, orientation: fraction of base triples whose orientation the map keeps (near 0: a
         whole-body left/right flip).
+      candidates: one dict per sign pattern taken through assignment and greedy (one, unless
+        ``config.flips == "orientation"``): pattern, score L, D_iso before/after (units of r), orientation.
       ground_truth: None, or a dict with d_ground, v_ground_max, d_ground_floor (units of r) before and after greedy.
       timings: seconds per stage.
       D_src, D_tgt: ``[n, n]``, ``[m, m]`` normalised base distance matrices (float64).
@@ -70,6 +72,7 @@ class MatchResult:
     sign_scores: np.ndarray
     orientation_initial: float
     orientation: float
+    candidates: list
     ground_truth: dict | None
     timings: dict
     D_src: np.ndarray
@@ -107,6 +110,7 @@ class MatchResult:
             "signs": self.signs.tolist(),
             "orientation_initial": self.orientation_initial,
             "orientation": self.orientation,
+            "candidates": self.candidates,
             "units": "distances in units of the patch radius r; r is a fraction of the maximum geodesic distance",
             "config": dataclasses.asdict(self.config),
             "timings": self.timings,
@@ -213,49 +217,71 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
         jax.block_until_ready(emb)
     with tm("sign_flips"):
         sf = align_signs(emb.coords[0], emb.coords[1], mask_src, mask_tgt, chunk_size=config.sign_chunk)
-        C = l2_cost(emb.coords[0] * sf.signs, emb.coords[1])
+        scores = np.asarray(sf.scores)
+        if config.flips == "paper":
+            cands = np.array([int(sf.best)])
+        else:  # the best few patterns, each taken through assignment and greedy; orientation picks among them
+            cands = np.argsort(scores, kind="stable")[: min(config.flip_candidates, len(scores))]
+        pats = jnp.asarray(sign_patterns(config.k)[cands], dtype)
+        C = jax.vmap(lambda p: l2_cost(emb.coords[0] * p, emb.coords[1]))(pats)
         if config.cost == "l2+curvature":
             k_src = patch_curvature(geo_src.mesh, b_src, geo_src.diameter)
             k_tgt = patch_curvature(geo_tgt.mesh, b_tgt, geo_tgt.diameter)
             kc = np.zeros((size, size))
             kc[:n, :m] = np.abs(k_src[:, None] - k_tgt[None, :])
-            C = combined_cost(C, jnp.asarray(kc, dtype), *config.curvature_weights, mask_src, mask_tgt)
+            w1, w2 = config.curvature_weights
+            C = jax.vmap(lambda c: combined_cost(c, jnp.asarray(kc, dtype), w1, w2, mask_src, mask_tgt))(C)
         jax.block_until_ready(C)
     with tm("assignment"):
         if config.assignment == "scipy":
-            perm0 = jnp.asarray(linear_assignment(np.asarray(C), np.asarray(mask_src), np.asarray(mask_tgt)),
-                                jnp.int32)
+            ms_np, mt_np = np.asarray(mask_src), np.asarray(mask_tgt)
+            perm0 = jnp.asarray(np.stack([linear_assignment(c, ms_np, mt_np) for c in np.asarray(C)]), jnp.int32)
         else:
-            perm0 = hungarian(C, mask_src, mask_tgt)
+            perm0 = jax.vmap(hungarian, in_axes=(0, None, None))(C, mask_src, mask_tgt)
         jax.block_until_ready(perm0)
     with tm("greedy"):
         if config.greedy == "off":
-            perm = perm0
-            trace = jnp.full(config.max_sweeps + 1, jnp.nan)
-            n_sweeps, converged = 0, True
+            perm, n_sweeps, converged = perm0, np.zeros(len(cands), int), np.ones(len(cands), bool)
         else:
-            g = greedy(D_src, D_tgt, perm0, mask_src, mask_tgt, radius=b_src.radius,
-                       neighbor_factor=config.neighbor_factor, tol=config.tol, mode=config.greedy,
-                       moves=config.moves, max_sweeps=config.max_sweeps, max_neighbors=config.max_neighbors,
-                       max_ties=config.max_ties)
-            perm, trace, n_sweeps, converged = g.perm, g.d_iso_trace, int(g.n_sweeps), bool(g.converged)
+            g = jax.vmap(
+                lambda p0: greedy(D_src, D_tgt, p0, mask_src, mask_tgt, radius=b_src.radius,
+                                  neighbor_factor=config.neighbor_factor, tol=config.tol, mode=config.greedy,
+                                  moves=config.moves, max_sweeps=config.max_sweeps,
+                                  max_neighbors=config.max_neighbors, max_ties=config.max_ties)
+            )(perm0)
+            perm, trace, n_sweeps, converged = g.perm, np.asarray(g.d_iso_trace), np.asarray(g.n_sweeps), np.asarray(
+                g.converged)
         jax.block_until_ready(perm)
     with tm("measures"):
-        meas = jax.vmap(isometry_measures, in_axes=(None, None, 0, None))(D_src, D_tgt, jnp.stack([perm0, perm]),
-                                                                         mask_src)
+        meas = jax.vmap(isometry_measures, in_axes=(None, None, 0, None))(
+            D_src, D_tgt, jnp.concatenate([perm0, perm]), mask_src)
         meas = jax.tree_util.tree_map(np.asarray, meas)
-        perm0_np, perm_np = np.asarray(perm0)[:n].astype(np.int64), np.asarray(perm)[:n].astype(np.int64)
-        r = b_src.radius
+        perm0_all, perm_all = np.asarray(perm0)[:, :n].astype(np.int64), np.asarray(perm)[:, :n].astype(np.int64)
+        M = len(cands)
+        d0_all, d_all = meas.d_iso[:M], meas.d_iso[M:]
         if config.greedy == "off":
-            trace = np.full(config.max_sweeps + 1, meas.d_iso[0])
-        gt_out = None
-        if ground_truth is not None:
-            gt_out = _ground_truth_block(ground_truth, geo_src, geo_tgt, b_src, b_tgt, perm0_np, perm_np, r)
+            trace = np.repeat(d0_all[:, None], config.max_sweeps + 1, axis=1)
     with tm("orientation"):
+        r = b_src.radius
         cut = config.neighbor_factor * r
-        Vs, Fs, Vt, Ft = geo_src.mesh.vertices, geo_src.mesh.faces, geo_tgt.mesh.vertices, geo_tgt.mesh.faces
-        orient0 = orientation_agreement(Vs, Fs, b_src.base_idx, Vt, Ft, b_tgt.base_idx, perm0_np, D_src_np, cut)
-        orient = orientation_agreement(Vs, Fs, b_src.base_idx, Vt, Ft, b_tgt.base_idx, perm_np, D_src_np, cut)
+        sg_src = orientation_signs(*tangent_directions(geo_src, b_src.base_idx, r))
+        sg_tgt = orientation_signs(*tangent_directions(geo_tgt, b_tgt.base_idx, r))
+        orient0_all = np.array([orientation_agreement(sg_src, sg_tgt, p, D_src_np, cut) for p in perm0_all])
+        orient_all = np.array([orientation_agreement(sg_src, sg_tgt, p, D_src_np, cut) for p in perm_all])
+        keeps = np.nan_to_num(orient_all, nan=1.0) >= 0.5
+        pool = np.flatnonzero(keeps) if keeps.any() else np.arange(M)
+        c = int(pool[np.argmin(d_all[pool])])
+    perm0_np, perm_np = perm0_all[c], perm_all[c]
+    gt_out = None
+    if ground_truth is not None:
+        with tm("ground_truth"):
+            gt_out = _ground_truth_block(ground_truth, geo_src, geo_tgt, b_src, b_tgt, perm0_np, perm_np, r)
+    candidates = [
+        dict(pattern=int(cands[i]), signs=sign_patterns(config.k)[cands[i]].astype(int).tolist(),
+             score=float(scores[cands[i]]), d_iso_initial=float(d0_all[i]) / r, d_iso=float(d_all[i]) / r,
+             orientation_initial=float(orient0_all[i]), orientation=float(orient_all[i]))
+        for i in range(M)
+    ]
     timings = dict(tm.t)
     timings["total"] = sum(tm.t.values())
     return MatchResult(
@@ -264,17 +290,18 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
         perm=perm_np,
         perm_initial=perm0_np,
         radius=r,
-        d_iso_initial=float(meas.d_iso[0]) / r,
-        d_iso=float(meas.d_iso[1]) / r,
-        v_iso_max_initial=float(meas.v_iso_max[0]) / r,
-        v_iso_max=float(meas.v_iso_max[1]) / r,
-        d_iso_trace=np.asarray(trace, dtype=np.float64) / r,
-        n_sweeps=n_sweeps,
-        converged=converged,
-        signs=np.asarray(sf.signs),
-        sign_scores=np.asarray(sf.scores),
-        orientation_initial=orient0,
-        orientation=orient,
+        d_iso_initial=float(d0_all[c]) / r,
+        d_iso=float(d_all[c]) / r,
+        v_iso_max_initial=float(meas.v_iso_max[c]) / r,
+        v_iso_max=float(meas.v_iso_max[M + c]) / r,
+        d_iso_trace=np.asarray(trace[c], dtype=np.float64) / r,
+        n_sweeps=int(n_sweeps[c]),
+        converged=bool(converged[c]),
+        signs=sign_patterns(config.k)[cands[c]],
+        sign_scores=scores,
+        orientation_initial=float(orient0_all[c]),
+        orientation=float(orient_all[c]),
+        candidates=candidates,
         ground_truth=gt_out,
         timings=timings,
         D_src=D_src_np,

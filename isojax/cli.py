@@ -1,0 +1,400 @@
+"""The command line: ``isojax match`` and ``isojax demo``, a thin layer over `isojax.match` and `isojax.demo`.
+
+Every matching flag sets one `MatchConfig` field and a flag left out is not passed at all, so the defaults live in
+`MatchConfig` alone. Bad input exits with status 2 after one stderr line ``isojax: error: <message>``; a bug exits with
+status 1 and a traceback. The JSON result is written atomically: a failed run leaves no file and clobbers none.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+import traceback
+import typing
+import warnings
+from pathlib import Path
+
+from . import config as _config_module
+from .config import MatchConfig
+from .errors import IsojaxError
+
+__all__ = ["main", "build_parser", "format_summary"]
+
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(MatchConfig)}
+_CHOICES = {
+    "sampling": typing.get_args(_config_module.Sampling),
+    "cost": typing.get_args(_config_module.Cost),
+    "greedy": typing.get_args(_config_module.Greedy),
+    "moves": typing.get_args(_config_module.Moves),
+    "assignment": typing.get_args(_config_module.Assignment),
+}
+_FLIP_NOTE = "the map reverses orientation: likely a left/right symmetric flip"
+
+
+class CliError(Exception):
+    """Bad input the command line itself finds (an output path that cannot be written)."""
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# The parser
+
+
+def _default(field: str) -> str:
+    return f"(default: {_DEFAULTS[field]})"
+
+
+def _add_config_flags(p: argparse.ArgumentParser, fields: tuple[str, ...]) -> None:
+    """Flags for some `MatchConfig` fields; each has ``dest`` = the field and is absent from the namespace if unset."""
+    S = argparse.SUPPRESS
+    if "radius" in fields or "n_bases" in fields:
+        g = p.add_mutually_exclusive_group() if "n_bases" in fields else p
+        g.add_argument(
+            "--radius",
+            type=float,
+            default=S,
+            metavar="R",
+            help="patch radius r, a fraction of the maximum geodesic distance; bases are at least r apart "
+            f"{_default('radius')}",
+        )
+        if "n_bases" in fields:
+            g.add_argument(
+                "--n-bases",
+                dest="n_bases",
+                type=int,
+                default=S,
+                metavar="N",
+                help="instead of --radius: search the radius that gives about N bases on the source",
+            )
+    if "k" in fields:
+        p.add_argument(
+            "--k",
+            type=int,
+            default=S,
+            metavar="K",
+            help=f"dimension of the spectral embedding; 2^K sign patterns are searched {_default('k')}",
+        )
+    if "seed" in fields:
+        p.add_argument(
+            "--seed",
+            type=int,
+            default=S,
+            metavar="S",
+            help=f"seed of the random base sampling (the target uses S + 1) {_default('seed')}",
+        )
+    helps = {
+        "sampling": "rule for the next base: random, lowest vertex index, or farthest point",
+        "cost": "initial-matching cost: spectral L2, or L2 plus patch curvature",
+        "greedy": "greedy refinement: the paper's sequential traversal, batched proposals, or none",
+        "moves": "greedy moves: the paper's pseudocode, or injective swaps",
+        "assignment": "Hungarian solver for the initial matching",
+    }
+    for field, text in helps.items():
+        if field in fields:
+            p.add_argument(f"--{field}", choices=_CHOICES[field], default=S, help=f"{text} {_default(field)}")
+    if "largest_component" in fields:
+        p.add_argument(
+            "--largest-component",
+            dest="largest_component",
+            action="store_true",
+            default=S,
+            help="keep the largest connected component of a mesh instead of rejecting the mesh",
+        )
+    if "allow_nonmanifold" in fields:
+        p.add_argument(
+            "--allow-nonmanifold",
+            dest="allow_nonmanifold",
+            action="store_true",
+            default=S,
+            help="proceed (with a warning) on meshes with edges shared by more than two faces",
+        )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``isojax`` argument parser (subcommands ``match`` and ``demo``)."""
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="isojax",
+        description="3D shape correspondence by isometry-driven greedy optimization (Sahillioglu & Yemez 2010): "
+        "match base vertices of two nearly isometric triangle meshes.",
+        epilog="Distances are reported in units of r = patch radius. Exit status: 0 success, 2 bad input, 1 a bug.",
+    )
+    parser.add_argument("--version", action="version", version=f"isojax {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    m = sub.add_parser(
+        "match",
+        help="match two mesh files and write the correspondence as JSON",
+        description="Match the base vertices of SOURCE and TARGET (any format trimesh reads: OFF, PLY, OBJ, ...; "
+        "vertex order is kept), print a summary and write the result as JSON.",
+    )
+    m.add_argument("source", metavar="SOURCE", help="source mesh file")
+    m.add_argument("target", metavar="TARGET", help="target mesh file")
+    m.add_argument("-o", "--output", required=True, metavar="OUT.json", help="where to write the result (JSON)")
+    _add_config_flags(m, tuple(_DEFAULTS))
+    m.add_argument(
+        "--ground-truth",
+        dest="ground_truth",
+        default=None,
+        metavar="GT",
+        help="score the result against a known map: 'identity' (same vertex order), MAP.txt (one "
+        "'source_vertex target_vertex' pair per line, 0-based) or SRC.vts,TGT.vts (1-based, line i "
+        "matches line i)",
+    )
+    m.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
+    m.set_defaults(run=_cmd_match)
+
+    d = sub.add_parser(
+        "demo",
+        help="run the whole method on a built-in generated pair (no files needed)",
+        description="Match the two poses of a generated creature (ground truth: identity) and print the measures "
+        "before and after greedy.",
+    )
+    d.add_argument("-o", "--output", default=None, metavar="OUT.json", help="also write the result as JSON")
+    _add_config_flags(d, ("radius", "seed", "greedy"))
+    d.set_defaults(run=_cmd_demo)
+    return parser
+
+
+def _config_from(args: argparse.Namespace) -> MatchConfig:
+    return MatchConfig(**{f: getattr(args, f) for f in _DEFAULTS if hasattr(args, f)})
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Commands
+
+
+def _cmd_match(args: argparse.Namespace) -> int:
+    import isojax
+    from isojax.groundtruth import parse_ground_truth
+
+    config = _config_from(args)
+    with _AtomicJSON(args.output) as out:
+        # Load and check both meshes and the ground truth before any costly stage, so bad input fails fast.
+        t0 = time.perf_counter()
+        geo_src, geo_tgt = isojax.prepare(args.source, args.target, config)
+        gt = parse_ground_truth(args.ground_truth, geo_src.mesh.n_input_vertices, geo_tgt.mesh.n_input_vertices)
+        t_load = time.perf_counter() - t0
+        result = isojax.match(geo_src, geo_tgt, config, ground_truth=gt)
+        d = result.to_dict()
+        # match() saw loaded meshes, so its "load" stage is ~0; add the loading done above.
+        d["timings"]["load"] = d["timings"].get("load", 0.0) + t_load
+        d["timings"]["total"] = d["timings"].get("total", 0.0) + t_load
+        d = {"source": args.source, "target": args.target, **d}
+        out.write(d)
+    if not args.quiet:
+        n_src, n_tgt = geo_src.mesh.n_vertices, geo_tgt.mesh.n_vertices
+        header = f"source {args.source} ({n_src:,} vertices) -> target {args.target} ({n_tgt:,} vertices)"
+        print(format_summary(d, header=header))
+        if args.output is not None:
+            print(f"wrote {args.output}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    import isojax
+    from isojax.demo import make_demo_pair
+
+    config = _config_from(args)
+    with _AtomicJSON(args.output) as out:
+        t0 = time.perf_counter()
+        pair = make_demo_pair()
+        t_make = time.perf_counter() - t0
+        result = isojax.match(
+            (pair.source_vertices, pair.faces), (pair.target_vertices, pair.faces), config, ground_truth="identity"
+        )
+        d = {
+            "source": "demo (rest pose)",
+            "target": "demo (walk pose)",
+            "description": pair.description,
+            **result.to_dict(),
+        }
+        out.write(d)
+    print(f"demo: {pair.description} (generated in {t_make:.1f} s)")
+    print(format_summary(d))
+    if args.output is not None:
+        print(f"wrote {args.output}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# The summary
+
+
+def _f(x) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{x:.3f}"
+
+
+def _pct(x) -> str:
+    return "n/a" if x is None or not math.isfinite(x) else f"{100 * x:.0f}%"
+
+
+def format_summary(d: dict, header: str | None = None) -> str:
+    """A few human-readable lines from a `MatchResult.to_dict` dictionary (what ``isojax match`` prints)."""
+    lines = [header] if header else []
+    n, m = d["n_source_bases"], d["n_target_bases"]
+    lines.append(
+        f"bases: {n} on the source, {m} on the target, patch radius r = {d['radius']:.4g} of the maximum "
+        "geodesic distance"
+    )
+    lines.append("distances below are in units of r = patch radius (0 = perfect; 1 = off by one patch radius)")
+    if d["config"]["greedy"] == "off":
+        how = "greedy off"
+    else:
+        sweeps = f"{d['n_sweeps']} sweep{'s' if d['n_sweeps'] != 1 else ''}"
+        how = f"{d['config']['greedy']} greedy, {sweeps}, " + ("converged" if d["converged"] else "not converged")
+    lines.append(
+        f"  D_iso   (mean isometric distortion, Eq. 1)  {_f(d['d_iso_initial'])} -> {_f(d['d_iso'])}"
+        f" after greedy ({how})"
+    )
+    lines.append(f"  v_iso*  (worst base distortion, Eq. 2)      {_f(d['v_iso_max_initial'])} -> {_f(d['v_iso_max'])}")
+    if d["unmatched_source"]:
+        lines.append(f"  {len(d['unmatched_source'])} source bases left unmatched (more source than target bases)")
+    o0, o = d["orientation_initial"], d["orientation"]
+    lines.append(f"orientation: {_pct(o0)} -> {_pct(o)} of neighbouring base triples keep their orientation")
+    if o is not None and math.isfinite(o) and o < 0.5:
+        lines.append(f"  note: {_FLIP_NOTE}")
+    if "d_ground" in d:
+        scored = f", {d['n_scored']} bases scored" if "n_scored" in d else ""
+        lines.append(
+            f"ground truth ({d['ground_truth']}{scored}): distance from each match to the true image, in units of r"
+        )
+        lines.append(f"  D_ground  (mean, Eq. 3)   {_f(d['d_ground_initial'])} -> {_f(d['d_ground'])}")
+        lines.append(f"  v_ground* (worst, Eq. 4)  {_f(d['v_ground_max_initial'])} -> {_f(d['v_ground_max'])}")
+        lines.append(
+            f"  floor                     {_f(d['d_ground_floor'])}  (true image to its nearest target "
+            "base: the best any base map can reach)"
+        )
+        if d.get("gt_extension_max", 0.0) > 0:
+            lines.append(
+                f"  (a partial map: true images of unlisted bases come from listed vertices up to "
+                f"{_f(d['gt_extension_max'])} r away)"
+            )
+    t = d["timings"]
+    stages = sorted(((v, k) for k, v in t.items() if k != "total"), reverse=True)[:3]
+    total = t.get("total", sum(t.values()))
+    lines.append(f"time: {total:.2f} s total; " + ", ".join(f"{k} {v:.2f} s" for v, k in stages))
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Atomic JSON output
+
+
+def _json_safe(x):
+    """Non-finite floats become null (strict JSON), NumPy scalars and arrays become Python ones, tuples lists."""
+    if isinstance(x, dict):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if hasattr(x, "tolist") and not isinstance(x, (str, bytes)):  # NumPy / JAX arrays and scalars
+        return _json_safe(x.tolist())
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+class _AtomicJSON:
+    """Writes one JSON document to ``path`` via a temporary file in the same directory and `os.replace`.
+
+    The temporary file is made on entry, so an unwritable path fails before any work; on any exception it is
+    removed and an existing ``path`` is left as it was. ``path=None`` writes nothing.
+    """
+
+    def __init__(self, path):
+        self.path = None if path is None else Path(path)
+        self.tmp = None
+
+    def __enter__(self):
+        if self.path is None:
+            return self
+        parent = self.path.parent
+        if not parent.is_dir():
+            raise CliError(
+                f"{self.path}: the output directory {parent} does not exist; create it or choose another -o path"
+            )
+        if self.path.is_dir():
+            raise CliError(f"{self.path}: is a directory; pass a file name for -o, e.g. {self.path / 'result.json'}")
+        try:
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=parent)
+        except OSError as e:
+            raise CliError(f"{self.path}: cannot write in {parent} ({e.strerror}); choose another -o path") from None
+        os.close(fd)
+        self.tmp = Path(tmp)
+        return self
+
+    def write(self, obj) -> None:
+        if self.path is None:
+            return
+        # One top-level key per line, each value on one line: readable, and diffable run against run.
+        items = [f" {json.dumps(k)}: {json.dumps(v, allow_nan=False)}" for k, v in _json_safe(obj).items()]
+        text = "{\n" + ",\n".join(items) + "\n}\n"
+        with open(self.tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(self.tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; give the result the usual permissions
+        os.replace(self.tmp, self.path)
+        self.tmp = None
+
+    def __exit__(self, *exc):
+        if self.tmp is not None:
+            self.tmp.unlink(missing_ok=True)
+            self.tmp = None
+        return False
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Entry point
+
+
+def _one_line(msg: str) -> str:
+    return " ".join(str(msg).split())
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs ``isojax`` with ``argv`` (default: ``sys.argv[1:]``) and returns the exit status: 0, 2 (bad input) or 1."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(None if argv is None else [os.fspath(a) for a in argv])
+    except SystemExit as e:  # --help, --version, or a usage error (status 2, argparse's own message)
+        return 0 if e.code is None else e.code if isinstance(e.code, int) else 2
+    with warnings.catch_warnings(record=True) as caught:
+        try:
+            status = args.run(args)
+        except (IsojaxError, CliError) as e:
+            print(f"isojax: error: {_one_line(e)}", file=sys.stderr)
+            return 2
+        except OSError as e:
+            where = f"{e.filename}: " if e.filename else ""
+            print(f"isojax: error: {_one_line(where + (e.strerror or str(e)))}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print("isojax: interrupted", file=sys.stderr)
+            return 130
+        except Exception:
+            traceback.print_exc()
+            print(
+                "isojax: internal error (a bug in isojax); please report it with the command line above",
+                file=sys.stderr,
+            )
+            return 1
+    seen = set()
+    for w in caught:
+        msg = _one_line(w.message)
+        if msg not in seen:
+            seen.add(msg)
+            print(f"isojax: warning: {msg}", file=sys.stderr)
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())
