@@ -32,6 +32,7 @@ _CHOICES = {
     "cost": typing.get_args(_config_module.Cost),
     "greedy": typing.get_args(_config_module.Greedy),
     "moves": typing.get_args(_config_module.Moves),
+    "flips": typing.get_args(_config_module.Flips),
     "assignment": typing.get_args(_config_module.Assignment),
 }
 _FLIP_NOTE = "the map reverses orientation: likely a left/right symmetric flip"
@@ -92,6 +93,7 @@ def _add_config_flags(p: argparse.ArgumentParser, fields: tuple[str, ...]) -> No
         "cost": "initial-matching cost: spectral L2, or L2 plus patch curvature",
         "greedy": "greedy refinement: the paper's sequential traversal, batched proposals, or none",
         "moves": "greedy moves: the paper's pseudocode, or injective swaps",
+        "flips": "sign pattern: the paper's lowest L, or the best orientation-keeping map of the 4 lowest",
         "assignment": "Hungarian solver for the initial matching",
     }
     for field, text in helps.items():
@@ -157,7 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
         "before and after greedy.",
     )
     d.add_argument("-o", "--output", default=None, metavar="OUT.json", help="also write the result as JSON")
-    _add_config_flags(d, ("radius", "seed", "greedy"))
+    _add_config_flags(d, ("radius", "seed", "sampling", "greedy", "moves", "flips"))
     d.set_defaults(run=_cmd_demo)
     return parser
 
