@@ -161,6 +161,27 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("-o", "--output", default=None, metavar="OUT.json", help="also write the result as JSON")
     _add_config_flags(d, ("radius", "seed", "sampling", "greedy", "moves", "flips"))
     d.set_defaults(run=_cmd_demo)
+
+    e = sub.add_parser(
+        "evaluate",
+        help="evaluate isojax (and peer methods) on every pair of a dataset folder",
+        description="Match every pair of DATASET_DIR (a folder of same-connectivity poses, ground truth identity; or "
+        "a folder of meshes with corres/NAME.vts beside them) under an honest protocol and write OUT_DIR/pairs.jsonl, "
+        "summary.md, princeton.csv and princeton.png.",
+    )
+    e.add_argument("dataset", metavar="DATASET_DIR", help="dataset folder")
+    e.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="folder for the report files")
+    e.add_argument("--pairs", default=None, metavar="FILE", help="pairs to run: one 'SOURCE TARGET' per line "
+                   "(file stems); default: the dataset's test_pairs.txt, else all pairs within each shape")
+    e.add_argument("--limit", type=int, default=None, metavar="N", help="only the first N pairs")
+    e.add_argument("--protocol", choices=("honest", "paper"), default="honest",
+                   help="honest: target shuffled and moved, bases sampled independently (random rule); paper: "
+                   "lowest-index sampling, no shuffle, as in the paper's Table 1 (default: honest)")
+    e.add_argument("--peers", default="", metavar="LIST", help="comma-separated peer methods run on the same base "
+                   "distances: gw, entropic-gw, zoomout (needs pip install 'isojax[peers]')")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_config_flags(e, ("radius", "seed", "k", "moves", "greedy"))
+    e.set_defaults(run=_cmd_evaluate)
     return parser
 
 
@@ -222,6 +243,20 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     print(format_summary(d))
     if args.output is not None:
         print(f"wrote {args.output}")
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from isojax.evaluation import run_evaluation
+
+    config = _config_from(args)
+    if args.limit is not None and args.limit < 1:
+        raise CliError(f"--limit {args.limit} must be at least 1")
+    peers = tuple(p.strip() for p in args.peers.split(",") if p.strip())
+    run_evaluation(args.dataset, args.output, pairs_file=args.pairs, limit=args.limit, protocol=args.protocol,
+                   config=config, seed=config.seed, peers=peers, progress=None if args.quiet else sys.stderr)
+    print(open(os.path.join(args.output, "summary.md")).read())
+    print(f"wrote {args.output}/pairs.jsonl, summary.md, princeton.csv, princeton.png")
     return 0
 
 

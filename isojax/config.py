@@ -45,8 +45,8 @@ class MatchConfig:
         candidate, but s_i and s_i^+ exchange targets only if the exchange as a whole lowers D_iso, so the map stays
         injective.
       flips: ``"paper"``: the sign pattern with the lowest L is used (Sec. 4). ``"orientation"``: the
-        ``flip_candidates`` lowest-L patterns are each taken through assignment and greedy, and the map with the
-        lowest D_iso among those that keep the surface's orientation is kept (a left/right mirror flip reverses it).
+        ``flip_candidates`` lowest-L patterns are each taken through assignment and greedy, and the first (lowest L)
+        whose map keeps the surface's orientation is kept: a left/right mirror flip reverses it.
       flip_candidates: how many sign patterns ``"orientation"`` tries.
       neighbor_factor: base neighbours eta(b) are the other bases within ``neighbor_factor * r`` (2: patches touch).
       max_neighbors: at most this many nearest neighbours per base are kept (a static array size).

@@ -15,7 +15,7 @@ import numpy as np
 from .errors import GroundTruthError
 
 __all__ = ["VertexMap", "identity_map", "load_pairs_file", "load_vts_pair", "read_vts", "parse_ground_truth",
-           "true_images"]
+           "in_loaded_indices", "true_images", "truth_distances"]
 
 
 class VertexMap(NamedTuple):
@@ -133,3 +133,38 @@ def true_images(gt: VertexMap, geo_src, vertices=None) -> tuple[np.ndarray, np.n
         return tgt[vertices], np.zeros(len(vertices))
     which, dist = geo_src.nearest(src)
     return tgt[which[vertices]], dist[vertices]
+
+
+def in_loaded_indices(gt: VertexMap, mesh_src, mesh_tgt) -> VertexMap:
+    """Re-index a file-order map onto the loaded meshes (which may have dropped small components); pairs on dropped
+    vertices are left out."""
+
+    def remap(idx, mesh):
+        lookup = np.full(mesh.n_input_vertices, -1, dtype=np.int64)
+        lookup[mesh.vertex_index] = np.arange(mesh.n_vertices)
+        return lookup[idx]
+
+    s, t = remap(gt.src, mesh_src), remap(gt.tgt, mesh_tgt)
+    keep = (s >= 0) & (t >= 0)
+    if not keep.any():
+        raise GroundTruthError(f"{gt.description}: no ground-truth pair lies on the kept components of both meshes")
+    return VertexMap(s[keep], t[keep], gt.description)
+
+
+def truth_distances(spec, geo_src, geo_tgt, src_base_idx, tgt_base_idx) -> tuple[np.ndarray, np.ndarray, str]:
+    """Distances from each source base's true image to every target base: what every ground-truth measure needs.
+
+    Args:
+      spec: anything `parse_ground_truth` takes, in the input files' vertex order.
+      geo_src, geo_tgt: the shapes' `MeshGeodesics`.
+      src_base_idx, tgt_base_idx: ``[n]``, ``[m]`` base vertices (loaded-mesh indices).
+
+    Returns:
+      ``(G, reach, description)``: ``[n, m]`` normalised target distances (float64), ``[n]`` normalised distance from
+      each source base to the listed vertex whose image it takes (see `true_images`), and the map's description.
+    """
+    gt = parse_ground_truth(spec, geo_src.mesh.n_input_vertices, geo_tgt.mesh.n_input_vertices)
+    gt = in_loaded_indices(gt, geo_src.mesh, geo_tgt.mesh)
+    images, reach = true_images(gt, geo_src, src_base_idx)
+    G = geo_tgt.normalized_rows(tgt_base_idx)[:, images].T
+    return G, reach, gt.description

@@ -20,10 +20,9 @@ from .assignment import combined_cost, hungarian, l2_cost, linear_assignment, pa
 from .config import MatchConfig
 from .cost import isometry_measures
 from .embedding import spectral_embedding
-from .errors import GroundTruthError
 from .geodesics import MeshGeodesics
 from .greedy import greedy
-from .groundtruth import VertexMap, parse_ground_truth, true_images
+from .groundtruth import truth_distances
 from .mesh import load_mesh
 from .metrics import ground_truth_measures, orientation_agreement, orientation_signs, tangent_directions
 from .sampling import Bases, bases_for_count, sample_bases
@@ -53,6 +52,8 @@ class MatchResult:
       ground_truth: None, or a dict with d_ground, v_ground_max, d_ground_floor (units of r) before and after greedy.
       timings: seconds per stage.
       D_src, D_tgt: ``[n, n]``, ``[m, m]`` normalised base distance matrices (float64).
+      gt_distances: with ground truth, ``[n, m]`` normalised target distance from source base i's true image to
+        target base j (float64), for scoring other maps of the same bases; else None.
       config: the `MatchConfig` used.
     """
 
@@ -77,6 +78,7 @@ class MatchResult:
     timings: dict
     D_src: np.ndarray
     D_tgt: np.ndarray
+    gt_distances: np.ndarray | None
     config: MatchConfig
 
     @property
@@ -166,21 +168,6 @@ def _pad(D: np.ndarray, size: int, dtype) -> tuple[jax.Array, jax.Array]:
     return jnp.asarray(P, dtype=dtype), jnp.asarray(np.arange(size) < n)
 
 
-def _gt_in_loaded_indices(gt: VertexMap, mesh_src, mesh_tgt) -> VertexMap:
-    """Re-index a file-order map onto the loaded meshes (which may have dropped small components)."""
-
-    def remap(idx, mesh):
-        lookup = np.full(mesh.n_input_vertices, -1, dtype=np.int64)
-        lookup[mesh.vertex_index] = np.arange(mesh.n_vertices)
-        return lookup[idx]
-
-    s, t = remap(gt.src, mesh_src), remap(gt.tgt, mesh_tgt)
-    keep = (s >= 0) & (t >= 0)
-    if not keep.any():
-        raise GroundTruthError(f"{gt.description}: no ground-truth pair lies on the kept components of both meshes")
-    return VertexMap(s[keep], t[keep], gt.description)
-
-
 def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=None) -> MatchResult:
     """Correspondence between the base vertices of two nearly isometric shapes (Sahillioglu & Yemez 2010).
 
@@ -268,14 +255,16 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
         sg_tgt = orientation_signs(*tangent_directions(geo_tgt, b_tgt.base_idx, r))
         orient0_all = np.array([orientation_agreement(sg_src, sg_tgt, p, D_src_np, cut) for p in perm0_all])
         orient_all = np.array([orientation_agreement(sg_src, sg_tgt, p, D_src_np, cut) for p in perm_all])
-        keeps = np.nan_to_num(orient_all, nan=1.0) >= 0.5
-        pool = np.flatnonzero(keeps) if keeps.any() else np.arange(M)
-        c = int(pool[np.argmin(d_all[pool])])
+        # Candidates are in increasing L: keep the paper's choice unless its map reverses orientation (a mirror
+        # flip), else the next one that keeps it. Choosing by D_iso instead would trade mirror flips for
+        # orientation-keeping "rotation" flips, which D_iso cannot tell from the truth at this scale.
+        keeps = np.flatnonzero(np.nan_to_num(orient_all, nan=1.0) >= 0.5)
+        c = int(keeps[0]) if len(keeps) else 0
     perm0_np, perm_np = perm0_all[c], perm_all[c]
-    gt_out = None
+    gt_out, G = None, None
     if ground_truth is not None:
         with tm("ground_truth"):
-            gt_out = _ground_truth_block(ground_truth, geo_src, geo_tgt, b_src, b_tgt, perm0_np, perm_np, r)
+            gt_out, G = _ground_truth_block(ground_truth, geo_src, geo_tgt, b_src, b_tgt, perm0_np, perm_np, r)
     candidates = [
         dict(pattern=int(cands[i]), signs=sign_patterns(config.k)[cands[i]].astype(int).tolist(),
              score=float(scores[cands[i]]), d_iso_initial=float(d0_all[i]) / r, d_iso=float(d_all[i]) / r,
@@ -306,22 +295,23 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
         timings=timings,
         D_src=D_src_np,
         D_tgt=D_tgt_np,
+        gt_distances=G,
         config=config,
     )
 
 
-def _ground_truth_block(spec, geo_src, geo_tgt, b_src, b_tgt, perm0, perm, r) -> dict:
-    gt = parse_ground_truth(spec, geo_src.mesh.n_input_vertices, geo_tgt.mesh.n_input_vertices)
-    gt = _gt_in_loaded_indices(gt, geo_src.mesh, geo_tgt.mesh)
-    images, reach = true_images(gt, geo_src, b_src.base_idx)
-    G = geo_tgt.normalized_rows(b_tgt.base_idx)[:, images].T  # [n, m]: true image of s_i to target base j
-    out = {"ground_truth": gt.description, "gt_extension_max": float(reach.max()) / r}
-    for tag, p in (("_initial", perm0), ("", perm)):
-        g = ground_truth_measures(jnp.asarray(G), jnp.asarray(p))
-        out["d_ground" + tag] = float(g.d_ground) / r
-        out["v_ground_max" + tag] = float(g.v_ground_max) / r
-        if tag == "":
-            out["d_ground_floor"] = float(g.floor) / r
-            out["n_scored"] = int(g.n_scored)
-    return out
-
+def _ground_truth_block(spec, geo_src, geo_tgt, b_src, b_tgt, perm0, perm, r) -> tuple[dict, np.ndarray]:
+    G, reach, description = truth_distances(spec, geo_src, geo_tgt, b_src.base_idx, b_tgt.base_idx)
+    g = jax.vmap(ground_truth_measures, in_axes=(None, 0))(jnp.asarray(G), jnp.asarray(np.stack([perm0, perm])))
+    g = jax.tree_util.tree_map(np.asarray, g)
+    out = {
+        "ground_truth": description,
+        "gt_extension_max": float(reach.max()) / r,
+        "d_ground_initial": float(g.d_ground[0]) / r,
+        "v_ground_max_initial": float(g.v_ground_max[0]) / r,
+        "d_ground": float(g.d_ground[1]) / r,
+        "v_ground_max": float(g.v_ground_max[1]) / r,
+        "d_ground_floor": float(g.floor[1]) / r,
+        "n_scored": int(g.n_scored[1]),
+    }
+    return out, G
