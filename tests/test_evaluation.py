@@ -1,0 +1,192 @@
+"""Evaluation: scoring known maps, the dataset layouts, and a small `isojax evaluate` run end to end."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+import isojax
+from isojax.cli import main
+from isojax.datasets import open_dataset
+from isojax.demo import make_demo_pair
+from isojax.evaluation import PairContext, score_map
+from isojax.groundtruth import VertexMap, truth_distances
+from isojax.metrics import orientation_signs, tangent_directions
+from isojax.protocol import shuffle_and_move
+
+
+def mirror_symmetric_mesh():
+    """An ellipsoid-like icosphere, symmetric under x -> -x, and that symmetry as a vertex permutation."""
+    ico = trimesh.creation.icosphere(subdivisions=3)
+    V = ico.vertices * np.array([1.6, 1.0, 0.7])
+    V = V + 0.25 * np.sin(2.0 * V[:, [2]]) * np.array([[0.0, 1.0, 0.0]])  # break the other symmetries
+    mirrored = V * np.array([-1.0, 1.0, 1.0])
+    sigma = np.argmin(((mirrored[:, None, :] - V[None, :, :]) ** 2).sum(-1), axis=1)
+    assert np.allclose(V[sigma], mirrored)
+    return isojax.load_mesh((V, ico.faces), name="ellipsoid"), sigma
+
+
+def context_for(geo_s, geo_t, gt, b_s, b_t, gt_sym=None, radius=0.2):
+    G = truth_distances(gt, geo_s, geo_t, b_s, b_t)[0]
+    G_sym = None if gt_sym is None else truth_distances(gt_sym, geo_s, geo_t, b_s, b_t)[0]
+    return PairContext(
+        D_src=geo_s.pairwise(b_s), D_tgt=geo_t.pairwise(b_t), G=G, G_sym=G_sym, radius=radius,
+        princeton_scale=geo_t.diameter / math.sqrt(geo_t.mesh.area),
+        signs_src=orientation_signs(*tangent_directions(geo_s, b_s, radius)),
+        signs_tgt=orientation_signs(*tangent_directions(geo_t, b_t, radius)),
+        cutoff=2 * radius,
+    )
+
+
+@pytest.fixture(scope="module")
+def shuffled_pair():
+    mesh, sigma = mirror_symmetric_mesh()
+    moved = shuffle_and_move(mesh, seed=3)
+    geo_s, geo_t = isojax.MeshGeodesics(mesh), isojax.MeshGeodesics(moved.mesh)
+    nv = mesh.n_vertices
+    gt = moved.carry(isojax.identity_map(nv))
+    gt_sym = moved.carry(VertexMap(np.arange(nv), sigma, "mirror"))
+    return mesh, sigma, moved, geo_s, geo_t, gt, gt_sym
+
+
+def test_true_map_on_image_bases_scores_zero(shuffled_pair):
+    mesh, sigma, moved, geo_s, geo_t, gt, gt_sym = shuffled_pair
+    b_s = isojax.sample_bases(geo_s, 0.2, seed=0).base_idx
+    inv = np.empty_like(moved.order)
+    inv[moved.order] = np.arange(len(inv))
+    b_t = inv[b_s]  # target bases = the true images of the source bases
+    ctx = context_for(geo_s, geo_t, gt, b_s, b_t, gt_sym)
+    s = score_map(ctx, np.arange(len(b_s)))
+    assert s["d_ground"] == pytest.approx(0.0, abs=1e-12)
+    assert s["d_ground_floor"] == pytest.approx(0.0, abs=1e-12)
+    assert s["d_iso"] == pytest.approx(0.0, abs=1e-9)
+    assert s["orientation"] > 0.95
+    assert not s["flipped"] and not s["confused"]
+    assert max(s["princeton_errors"]) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_oracle_map_scores_exactly_the_floor(shuffled_pair):
+    mesh, sigma, moved, geo_s, geo_t, gt, gt_sym = shuffled_pair
+    b_s = isojax.sample_bases(geo_s, 0.2, seed=0).base_idx
+    b_t = isojax.sample_bases(geo_t, 0.2, seed=11).base_idx  # independent sampling
+    ctx = context_for(geo_s, geo_t, gt, b_s, b_t, gt_sym)
+    oracle = ctx.G.argmin(axis=1)
+    s = score_map(ctx, oracle)
+    assert s["d_ground"] == s["d_ground_floor"]
+    assert s["d_ground_floor"] > 0
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # any other map scores at least the floor
+        other = score_map(ctx, rng.integers(0, len(b_t), size=len(b_s)))
+        assert other["d_ground_floor"] <= other["d_ground"] + 1e-12
+
+
+def test_symmetric_map_is_large_direct_error_but_symmetric_aware_like_the_truth(shuffled_pair):
+    mesh, sigma, moved, geo_s, geo_t, gt, gt_sym = shuffled_pair
+    b = isojax.sample_bases(geo_s, 0.2, seed=0).base_idx
+    b_s = np.unique(np.concatenate([b, sigma[b]]))  # a mirror-closed base set
+    inv = np.empty_like(moved.order)
+    inv[moved.order] = np.arange(len(inv))
+    ctx = context_for(geo_s, geo_t, gt, b_s, inv[b_s], gt_sym)  # target bases: the true images
+    truth = np.arange(len(b_s))
+    composed = np.searchsorted(b_s, sigma[b_s])  # the true map composed with the symmetry
+    t, f = score_map(ctx, truth), score_map(ctx, composed)
+    assert t["d_ground"] == pytest.approx(0.0, abs=1e-12) and not t["flipped"]
+    assert f["d_ground"] > 2.0 and f["flipped"]  # far from the truth, in units of r
+    assert f["d_ground_symaware"] == pytest.approx(t["d_ground_symaware"], abs=1e-12)
+    assert f["orientation"] < 0.2 < 0.8 < t["orientation"]  # a mirror reverses orientation
+    assert f["d_iso"] == pytest.approx(t["d_iso"], abs=1e-6)  # and is an isometry
+
+
+def test_vts_past_the_mesh_is_a_clear_error(tmp_path):
+    mesh, _ = mirror_symmetric_mesh()
+    (tmp_path / "a.vts").write_text("1\n2\n3\n")
+    (tmp_path / "b.vts").write_text(f"1\n2\n{mesh.n_vertices + 5}\n")
+    with pytest.raises(isojax.GroundTruthError, match="b.vts|past"):
+        isojax.match(mesh, mesh, ground_truth=f"{tmp_path / 'a.vts'},{tmp_path / 'b.vts'}")
+
+
+def _write_off(path: Path, V, F):
+    trimesh.Trimesh(V, F, process=False).export(path)
+
+
+def test_dataset_layouts(tmp_path):
+    pair = make_demo_pair(resolution=40)
+    V0, V1, F = pair.source_vertices, pair.target_vertices, pair.faces
+    seq = tmp_path / "seq"
+    seq.mkdir()
+    for name, V in (("a", V0), ("b", V1), ("c", 0.5 * (V0 + V1))):
+        _write_off(seq / f"{name}.off", V, F)
+    other = tmp_path / "seq" / "other"
+    other.mkdir()
+    ico = trimesh.creation.icosphere(subdivisions=2)
+    _write_off(other / "x.off", ico.vertices, ico.faces)
+    _write_off(other / "y.off", ico.vertices * 1.1, ico.faces)
+    ds = open_dataset(seq)
+    assert ds.layout == "connectivity" and len(ds.groups) == 2
+    names = sorted(p.name for p in ds.pairs())
+    assert names == ["a-b", "a-c", "b-c", "x-y"]
+    assert [p.name for p in ds.pairs(limit=2)] == ["a-b", "x-y"]  # groups take turns
+
+    vts = tmp_path / "vts"
+    (vts / "corres").mkdir(parents=True)
+    for name, V in (("cat0", V0), ("cat1", V1)):
+        _write_off(vts / f"{name}.off", V, F)
+        (vts / "corres" / f"{name}.vts").write_text("".join(f"{i + 1}\n" for i in range(0, len(V), 7)))
+    ds = open_dataset(vts)
+    assert ds.layout == "vts"
+    (p,) = ds.pairs()
+    assert p.name == "cat0-cat1" and p.symmetric is None
+    np.testing.assert_array_equal(p.ground_truth.src, np.arange(0, len(V0), 7))  # 1-based read as 0-based
+
+
+def test_evaluate_cli_writes_every_file(tmp_path):
+    pair = make_demo_pair(resolution=40)
+    seq = tmp_path / "poses"
+    seq.mkdir()
+    V0, V1, F = pair.source_vertices, pair.target_vertices, pair.faces
+    for name, V in (("p0", V0), ("p1", V1), ("p2", 0.5 * (V0 + V1))):
+        _write_off(seq / f"{name}.off", V, F)
+    out = tmp_path / "report"
+    assert main(["evaluate", str(seq), "-o", str(out), "--limit", "2", "--radius", "0.15", "--quiet"]) == 0
+    for f in ("pairs.jsonl", "summary.md", "princeton.csv", "princeton.png"):
+        assert (out / f).is_file() and (out / f).stat().st_size > 0, f
+    rows = [json.loads(line) for line in (out / "pairs.jsonl").read_text().splitlines()]
+    assert {r["method"] for r in rows} >= {"isojax L2", "isojax L2+kappa", "ground-truth map"}
+    assert len({r["pair"] for r in rows}) == 2
+    for r in rows:
+        assert r["d_ground_floor"] <= r["d_ground"] + 1e-9
+        if r["method"].startswith("isojax"):
+            assert r["d_iso"] <= r["initial_d_iso"] + 1e-6
+    curve = np.loadtxt(out / "princeton.csv", delimiter=",", skiprows=1)
+    assert np.all(np.diff(curve[:, 1:], axis=0) >= 0)
+    assert "| dataset | method |" in (out / "summary.md").read_text()
+    # Same seed, same numbers.
+    out2 = tmp_path / "again"
+    assert main(["evaluate", str(seq), "-o", str(out2), "--limit", "2", "--radius", "0.15", "--quiet"]) == 0
+    again = [json.loads(line) for line in (out2 / "pairs.jsonl").read_text().splitlines()]
+    key = ("d_iso", "d_ground", "initial_d_iso")
+    assert [[r.get(k) for k in key] for r in rows] == [[r.get(k) for k in key] for r in again]
+
+
+def test_evaluate_bad_dataset_is_one_line_error(tmp_path, capsys):
+    assert main(["evaluate", str(tmp_path / "missing"), "-o", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("isojax: error:")
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.skipif(not (Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+                         / "faust_5k_bcicp").is_dir(), reason="../shared/data not found: real-data test skipped")
+def test_real_vts_dataset_has_symmetric_truth():
+    data = Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+    ds = open_dataset(data / "faust_5k_bcicp")
+    assert ds.layout == "vts" and len(ds.shapes) == 20
+    pairs = ds.pairs()
+    assert len(pairs) == 22  # the test_pairs.txt pairs with both shapes present
+    assert all(p.symmetric is not None for p in pairs)
