@@ -26,7 +26,7 @@ from .errors import ConfigError
 from .geodesics import MeshGeodesics
 from .groundtruth import truth_distances
 from .mesh import load_mesh
-from .metrics import orientation_agreement, orientation_signs, princeton_curve, tangent_directions
+from .metrics import Frames, orientation_agreement, princeton_curve, tangent_directions
 from .protocol import shuffle_and_move
 
 __all__ = ["PairContext", "pair_context", "score_map", "evaluate_pair", "run_evaluation", "PROTOCOLS",
@@ -54,8 +54,8 @@ class PairContext(NamedTuple):
     G_sym: np.ndarray | None  # the same for the symmetric ground truth
     radius: float
     princeton_scale: float  # target max geodesic distance / sqrt(target area)
-    signs_src: np.ndarray
-    signs_tgt: np.ndarray
+    frames_src: Frames
+    frames_tgt: Frames
     cutoff: float
 
 
@@ -69,8 +69,8 @@ def pair_context(result, geo_src: MeshGeodesics, geo_tgt: MeshGeodesics, gt, gt_
     return PairContext(
         D_src=result.D_src, D_tgt=result.D_tgt, G=G, G_sym=G_sym, radius=r,
         princeton_scale=geo_tgt.diameter / math.sqrt(geo_tgt.mesh.area),
-        signs_src=orientation_signs(*tangent_directions(geo_src, sb, r)),
-        signs_tgt=orientation_signs(*tangent_directions(geo_tgt, tb, r)),
+        frames_src=tangent_directions(geo_src, sb, r),
+        frames_tgt=tangent_directions(geo_tgt, tb, r),
         cutoff=result.config.neighbor_factor * r,
     )
 
@@ -103,7 +103,7 @@ def score_map(ctx: PairContext, perm, prefix: str = "") -> dict:
         "d_ground": float(err.mean()) / r,
         "v_ground_max": float(err.max()) / r,
         "d_ground_floor": float(nearest.mean()) / r,
-        "orientation": orientation_agreement(ctx.signs_src, ctx.signs_tgt, perm, ctx.D_src, ctx.cutoff),
+        "orientation": orientation_agreement(ctx.frames_src, ctx.frames_tgt, perm, ctx.D_src, ctx.cutoff),
         "n_matched": int(ok.sum()),
         "n_distinct_targets": int(len(np.unique(perm[ok]))),
         "princeton_errors": (err * ctx.princeton_scale).tolist(),

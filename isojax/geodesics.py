@@ -78,25 +78,35 @@ class MeshGeodesics:
         idx = np.flatnonzero(d <= radius)
         return idx, d[idx]
 
+    def _farthest(self, values: np.ndarray) -> int:
+        # argmax with near-ties broken by the vertices' coordinates, not their indices, so the choice does not depend
+        # on the vertex order even on a symmetric mesh.
+        top = np.flatnonzero(values >= values.max() * (1.0 - 1e-9))
+        if len(top) == 1:
+            return int(top[0])
+        V = self.mesh.vertices[top]
+        return int(top[np.lexsort((V[:, 2], V[:, 1], V[:, 0]))[-1]])
+
     @functools.cached_property
     def diameter(self) -> float:
         """Estimate of the maximum geodesic distance, the unit every distance is normalised by.
 
-        An iterated double sweep: start at the vertex farthest (in 3D) from the centroid, which depends neither on
-        the vertex order nor on a rigid motion, run Dijkstra, move to the farthest vertex, and repeat until the
-        farthest vertex repeats (at most 4 rows). The result is a lower bound of the true maximum, exact on trees and,
-        on the meshes tried, within 1% of the all-pairs maximum. The rows are cached and reused.
+        An iterated double sweep: start at the vertex farthest (in 3D) from the centroid, run Dijkstra, move to the
+        farthest vertex, and repeat while the distance grows (at most 6 rows, cached and reused). Near-ties are broken
+        by coordinates, so the estimate depends neither on the vertex order nor on a translation. It is a lower bound
+        of the true maximum: on the meshes of ../shared/data it equals the largest distance seen from hundreds of
+        random sources; on a sphere, where every vertex is nearly as eccentric as any other, it can be a few percent
+        low.
         """
         V = self.mesh.vertices
-        cur = int(np.argmax(np.einsum("ij,ij->i", V - V.mean(0), V - V.mean(0))))
-        best, seen = 0.0, set()
-        for _ in range(4):
-            seen.add(cur)
+        cur = self._farthest(np.einsum("ij,ij->i", V - V.mean(0), V - V.mean(0)))
+        best = 0.0
+        for _ in range(6):
             row = self.rows([cur])[0]
-            nxt = int(np.argmax(row))
-            best = max(best, float(row[nxt]))
-            if nxt in seen:
+            nxt = self._farthest(row)
+            if row[nxt] <= best * (1.0 + 1e-12):
                 break
+            best = float(row[nxt])
             cur = nxt
         return best
 

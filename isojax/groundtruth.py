@@ -46,12 +46,14 @@ def _read_ints(path, what: str) -> np.ndarray:
         with open(path) as f:
             rows = [line.split() for line in f if line.strip() and not line.lstrip().startswith("#")]
         arr = np.array([[int(float(x)) if float(x).is_integer() else None for x in r] for r in rows], dtype=object)
-    except (ValueError, OSError, UnicodeDecodeError) as e:
+    except (ValueError, OSError, UnicodeDecodeError, OverflowError) as e:
         raise GroundTruthError(f"{path}: not a {what} file of integers ({e}); fix or regenerate it") from None
     if arr.size == 0:
         raise GroundTruthError(f"{path}: empty {what} file; it must list one entry per line")
     if arr.ndim != 2 or any(v is None for v in arr.ravel()):
         raise GroundTruthError(f"{path}: every line of a {what} file must hold the same number of integers")
+    if any(abs(v) >= 2**62 for v in arr.ravel()):
+        raise GroundTruthError(f"{path}: a {what} index is far too large for any mesh; fix the file")
     return arr.astype(np.int64)
 
 
@@ -99,8 +101,10 @@ def parse_ground_truth(spec, n_src: int, n_tgt: int) -> VertexMap | None:
     elif isinstance(spec, (tuple, list)) and len(spec) == 2:
         gt = load_vts_pair(*spec)
     elif isinstance(spec, (str, os.PathLike)):
+        # Only a string names a pair ("A.vts,B.vts"); a path to an existing file is a MAP.txt even with a comma.
         s = os.fspath(spec)
-        gt = load_vts_pair(*s.split(",", 1)) if "," in s else load_pairs_file(s)
+        is_pair = isinstance(spec, str) and "," in s and not os.path.isfile(s)
+        gt = load_vts_pair(*s.split(",", 1)) if is_pair else load_pairs_file(s)
     else:
         raise GroundTruthError(f"ground truth {spec!r}: pass 'identity', MAP.txt or SRC.vts,TGT.vts")
     for name, idx, nv in (("source", gt.src, n_src), ("target", gt.tgt, n_tgt)):

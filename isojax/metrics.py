@@ -19,8 +19,10 @@ __all__ = [
     "oracle_perm",
     "princeton_curve",
     "vertex_normals",
+    "Frames",
     "tangent_directions",
     "orientation_signs",
+    "neighbour_triples",
     "orientation_agreement",
 ]
 
@@ -108,12 +110,24 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
 
 
-def tangent_directions(geo, base_idx, radius: float, ball: float = 0.3) -> tuple[np.ndarray, np.ndarray]:
+class Frames(NamedTuple):
+    """Local frames of a shape's bases, for orientation checks (see `tangent_directions`).
+
+    Attributes:
+      U: ``[n, n, 3]`` unit tangent direction at base a toward base b (zero where undefined, e.g. a == b).
+      N: ``[n, 3]`` unit surface normals at the bases.
+    """
+
+    U: np.ndarray
+    N: np.ndarray
+
+
+def tangent_directions(geo, base_idx, radius: float, ball: float = 0.3) -> Frames:
     """Unit tangent directions at each base toward every other base, and the unit normals at the bases.
 
     The direction at base a toward base b is where the shortest path from b enters a small geodesic ball around a
-    (radius ``ball * radius``): the ball vertex nearest to b, minus a, projected on a's tangent plane. It follows the
-    surface, so it is meaningful however far b is and however the shape is posed.
+    (radius ``ball * radius``, and at least a's 1-ring): the ball vertex nearest to b, minus a, projected on a's
+    tangent plane. It follows the surface, so it is meaningful however far b is and however the shape is posed.
 
     Args:
       geo: the mesh's `MeshGeodesics` (its cached rows from the bases are used).
@@ -122,50 +136,65 @@ def tangent_directions(geo, base_idx, radius: float, ball: float = 0.3) -> tuple
       ball: ball radius as a fraction of r.
 
     Returns:
-      ``(U, N)``: ``[n, n, 3]`` directions (zero where undefined, e.g. U[a, a]) and ``[n, 3]`` normals.
+      `Frames` ``(U [n, n, 3], N [n, 3])``.
     """
     V = geo.mesh.vertices
+    base_idx = np.asarray(base_idx, dtype=np.int64)
     N = vertex_normals(V, geo.mesh.faces)[base_idx]
     rows = geo.rows(base_idx)  # [n, nv], cached
+    g = geo.graph
     U = np.zeros((len(base_idx), len(base_idx), 3))
     for a, va in enumerate(base_idx):
-        idx, _ = geo.ball(int(va), ball * radius * geo.diameter)
+        ring = g.data[g.indptr[va] : g.indptr[va + 1]].max()
+        idx, _ = geo.ball(int(va), max(ball * radius * geo.diameter, ring * (1.0 + 1e-9)))
         entry = idx[np.argmin(rows[:, idx], axis=1)]  # [n] where each base's path enters the ball
         u = V[entry] - V[va]
         u -= np.outer(u @ N[a], N[a])
         U[a] = u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300) * (entry != va)[:, None]
-    return U, N
+    return Frames(U, N)
 
 
-def orientation_signs(U: np.ndarray, N: np.ndarray, min_sin: float = 0.2) -> np.ndarray:
-    """``[n, n, n]`` sign of the turn from direction (a -> b) to (a -> c) about a's normal; 0 where b, c are too
-    close in angle (|sin| < ``min_sin``) for the sign to be trusted."""
-    cross = np.cross(U[:, :, None, :], U[:, None, :, :])  # [n, n, n, 3]
-    s = np.einsum("abcx,ax->abc", cross, N)
+def orientation_signs(frames: Frames, a, b, c, min_sin: float = 0.2) -> np.ndarray:
+    """Sign of the turn from direction (a -> b) to (a -> c) about a's normal, for index arrays ``a, b, c``; 0 where
+    the two directions are too close in angle (|sin| < ``min_sin``) for the sign to be trusted."""
+    U, N = frames
+    s = np.einsum("tx,tx->t", np.cross(U[a, b], U[a, c]), N[a])
     return np.where(np.abs(s) >= min_sin, np.sign(s), 0.0)
 
 
-def orientation_agreement(signs_src: np.ndarray, signs_tgt: np.ndarray, perm, D_src, cutoff) -> float:
+def neighbour_triples(D: np.ndarray, cutoff: float) -> np.ndarray:
+    """``[t, 3]`` triples (a, b, c), b != c both base neighbours of a (within ``cutoff``), every ordered pair."""
+    A = (np.asarray(D) <= cutoff) & ~np.eye(len(D), dtype=bool)
+    out = []
+    for a in range(len(A)):
+        nb = np.flatnonzero(A[a])
+        b, c = np.meshgrid(nb, nb, indexing="ij")
+        keep = b != c
+        out.append(np.stack([np.full(keep.sum(), a), b[keep], c[keep]], axis=1))
+    return np.concatenate(out).astype(np.int64) if out else np.zeros((0, 3), np.int64)
+
+
+def orientation_agreement(frames_src: Frames, frames_tgt: Frames, perm, D_src, cutoff) -> float:
     """Fraction of local orientations the map keeps, over triples (a, b, c) with b, c base neighbours of a.
 
     A correct map keeps nearly all of them (near 1); a whole-body left/right flip is an orientation-reversing
-    isometry and reverses nearly all (near 0). Pairs with an unmatched base, or whose sign is untrusted on either
+    isometry and reverses nearly all (near 0). Triples with an unmatched base, or whose sign is untrusted on either
     side, are skipped; NaN if none is left. Needs both meshes consistently wound (normals point outwards on closed
-    meshes whatever the winding, see `vertex_normals`).
+    meshes whatever the winding, see `vertex_normals`). Memory is linear in the number of triples.
 
     Args:
-      signs_src: ``[n, n, n]`` `orientation_signs` of the source bases.
-      signs_tgt: ``[m, m, m]`` the same for the target bases.
+      frames_src: `Frames` of the source bases; frames_tgt: of the target bases.
       perm: ``[n]`` matched target base per source base, -1 for none.
       D_src: ``[n, n]`` normalised source base distances; cutoff: neighbour radius (2r).
     """
     perm = np.asarray(perm)
-    n = len(perm)
-    nb = (np.asarray(D_src) <= cutoff) & ~np.eye(n, dtype=bool)
-    ok = perm >= 0
-    p = np.where(ok, perm, 0)
-    keep = nb[:, :, None] & nb[:, None, :] & ok[:, None, None] & ok[None, :, None] & ok[None, None, :]
-    s_t = signs_tgt[p[:, None, None], p[None, :, None], p[None, None, :]]
-    s_s = signs_src
-    keep &= (s_s != 0) & (s_t != 0)
+    tri = neighbour_triples(D_src, cutoff)
+    img = perm[tri]
+    ok = np.all(img >= 0, axis=1)
+    tri, img = tri[ok], img[ok]
+    if len(tri) == 0:
+        return float("nan")
+    s_s = orientation_signs(frames_src, tri[:, 0], tri[:, 1], tri[:, 2])
+    s_t = orientation_signs(frames_tgt, img[:, 0], img[:, 1], img[:, 2])
+    keep = (s_s != 0) & (s_t != 0)
     return float(np.mean(s_s[keep] == s_t[keep])) if keep.any() else float("nan")

@@ -24,7 +24,7 @@ from .geodesics import MeshGeodesics
 from .greedy import greedy
 from .groundtruth import truth_distances
 from .mesh import load_mesh
-from .metrics import ground_truth_measures, orientation_agreement, orientation_signs, tangent_directions
+from .metrics import ground_truth_measures, orientation_agreement, tangent_directions
 from .sampling import Bases, bases_for_count, sample_bases
 from .signflip import align_signs, sign_patterns
 
@@ -251,8 +251,8 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
     with tm("orientation"):
         r = b_src.radius
         cut = config.neighbor_factor * r
-        sg_src = orientation_signs(*tangent_directions(geo_src, b_src.base_idx, r))
-        sg_tgt = orientation_signs(*tangent_directions(geo_tgt, b_tgt.base_idx, r))
+        sg_src = tangent_directions(geo_src, b_src.base_idx, r)
+        sg_tgt = tangent_directions(geo_tgt, b_tgt.base_idx, r)
         orient0_all = np.array([orientation_agreement(sg_src, sg_tgt, p, D_src_np, cut) for p in perm0_all])
         orient_all = np.array([orientation_agreement(sg_src, sg_tgt, p, D_src_np, cut) for p in perm_all])
         # Candidates are in increasing L: keep the paper's choice unless its map reverses orientation (a mirror

@@ -17,7 +17,7 @@ from isojax.datasets import open_dataset
 from isojax.demo import make_demo_pair
 from isojax.evaluation import PairContext, score_map
 from isojax.groundtruth import VertexMap, truth_distances
-from isojax.metrics import orientation_signs, tangent_directions
+from isojax.metrics import tangent_directions
 from isojax.protocol import shuffle_and_move
 
 
@@ -38,8 +38,8 @@ def context_for(geo_s, geo_t, gt, b_s, b_t, gt_sym=None, radius=0.2):
     return PairContext(
         D_src=geo_s.pairwise(b_s), D_tgt=geo_t.pairwise(b_t), G=G, G_sym=G_sym, radius=radius,
         princeton_scale=geo_t.diameter / math.sqrt(geo_t.mesh.area),
-        signs_src=orientation_signs(*tangent_directions(geo_s, b_s, radius)),
-        signs_tgt=orientation_signs(*tangent_directions(geo_t, b_t, radius)),
+        frames_src=tangent_directions(geo_s, b_s, radius),
+        frames_tgt=tangent_directions(geo_t, b_t, radius),
         cutoff=2 * radius,
     )
 

@@ -95,11 +95,6 @@ def test_malformed_map_raises_with_the_file_name(tmp_path, kind):
     assert f"bad_{kind}_MAP.txt" in str(info.value)
 
 
-@pytest.mark.xfail(
-    reason="BUG: an index too large for int64 (e.g. '1e30') escapes as a bare OverflowError from "
-    "arr.astype(np.int64) in _read_ints instead of a GroundTruthError naming the file",
-    strict=True,
-)
 @pytest.mark.parametrize("reader", [read_vts, load_pairs_file])
 def test_huge_index_raises_ground_truth_error(tmp_path, reader):
     f = write(tmp_path / "huge.txt", "1 1\n1e30 2\n")
@@ -149,11 +144,6 @@ def test_map_file_with_a_negative_index_raises(tmp_path):
     assert "MAPneg.txt" in str(info.value)
 
 
-@pytest.mark.xfail(
-    reason="BUG: parse_ground_truth splits any str or os.PathLike at ',' to get 'A.vts,B.vts', so a Path to a "
-    "MAP.txt in a folder whose name holds a comma is read as two missing .vts files",
-    strict=True,
-)
 def test_map_path_with_a_comma_in_its_folder(tmp_path):
     folder = tmp_path / "pair,1"
     folder.mkdir()

@@ -127,10 +127,17 @@ def test_vertex_normals_point_outwards_whatever_the_winding(blob):
 RADIUS = 0.2  # on the 642-vertex blob a smaller r leaves many bases without directions (see the xfail below)
 
 
+def all_signs(frames):
+    """``[n, n, n]`` every turn sign, for the loop references."""
+    n = len(frames.N)
+    a, b, c = np.meshgrid(np.arange(n), np.arange(n), np.arange(n), indexing="ij")
+    return orientation_signs(frames, a.ravel(), b.ravel(), c.ravel()).reshape(n, n, n)
+
+
 def signs_of(mesh, base_idx):
     geo = MeshGeodesics(mesh)
-    U, N = tangent_directions(geo, base_idx, RADIUS)
-    return U, N, orientation_signs(U, N)
+    frames = tangent_directions(geo, base_idx, RADIUS)
+    return frames.U, frames.N, frames
 
 
 @pytest.fixture(scope="module")
@@ -153,12 +160,6 @@ def test_tangent_directions_are_unit_tangent_vectors(blob_setup):
     np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1.0, rtol=1e-9)
 
 
-@pytest.mark.xfail(
-    reason="BUG: tangent_directions uses a ball of 0.3 r around each base; on a coarse mesh (642 vertices, r = 0.12, "
-    "47 bases) the ball of 24 bases holds only the base itself, so every direction there is zero and only 9% of "
-    "the orientation signs are defined; the ball should at least reach the base's 1-ring",
-    strict=True,
-)
 def test_tangent_directions_are_defined_on_a_coarse_mesh(blob, geo_blob):
     b = sample_bases(geo_blob, 0.12, rule="fps", seed=0)
     U, _ = tangent_directions(geo_blob, b.base_idx, 0.12)
@@ -167,7 +168,7 @@ def test_tangent_directions_are_defined_on_a_coarse_mesh(blob, geo_blob):
 
 
 def test_orientation_signs_are_antisymmetric(blob_setup):
-    S = blob_setup[5]
+    S = all_signs(blob_setup[5])
     np.testing.assert_array_equal(S, -np.swapaxes(S, 1, 2))
     assert set(np.unique(S)) <= {-1.0, 0.0, 1.0}
     assert np.mean(S != 0) > 0.5
@@ -219,7 +220,8 @@ def test_orientation_agreement_equals_a_loop(blob, blob_setup):
     perm[4] = perm[5]  # and a shared target
     score = orientation_agreement(S, S, perm, D, cut)
     assert 0.3 < score < 1.0
-    assert score == pytest.approx(loop_orientation_agreement(S, S, perm, D, cut), rel=1e-12)
+    full = all_signs(S)
+    assert score == pytest.approx(loop_orientation_agreement(full, full, perm, D, cut), rel=1e-12)
 
 
 def test_orientation_skips_unmatched_bases(blob_setup):

@@ -99,8 +99,9 @@ def test_entropic_gw_reports_epsilon_and_rejects_bad_ones():
         peers.entropic_gromov_wasserstein(D, D, epsilon=1e-5)
 
 
-@pytest.mark.parametrize("bad, match", [(np.zeros((3, 4)), "square"), (np.full((3, 3), np.nan), "finite"),
-                                        (np.zeros((0, 0)), "square")])
+@pytest.mark.parametrize(
+    "bad, match", [(np.zeros((3, 4)), "square"), (np.full((3, 3), np.nan), "finite"), (np.zeros((0, 0)), "square")]
+)
 def test_gw_rejects_bad_matrices(bad, match):
     pytest.importorskip("ot")
     with pytest.raises(ConfigError, match=match):
@@ -157,8 +158,9 @@ def test_zoomout_on_a_bent_pose(demo):
     base_src = sample_bases(MeshGeodesics(src), 0.1, seed=0).base_idx
     base_tgt = sample_bases(geo_t, 0.1, seed=1).base_idx
     rows = geo_t.normalized_rows(base_tgt)
-    res = peers.run_peer("zoomout", mesh_src=src, mesh_tgt=tgt, base_src=base_src, base_tgt=base_tgt, tgt_rows=rows,
-                         **FAST)
+    res = peers.run_peer(
+        "zoomout", mesh_src=src, mesh_tgt=tgt, base_src=base_src, base_tgt=base_tgt, tgt_rows=rows, **FAST
+    )
     oracle = np.asarray(oracle_perm(rows[:, base_src].T))  # the target base nearest each true image
     assert np.mean(res.perm == oracle) >= 0.8
     err = geo_t.normalized_rows(base_src)[np.arange(len(base_src)), res.info["images"]]
@@ -200,11 +202,14 @@ def test_run_peer_dispatches_and_checks_inputs():
         peers.run_peer("zoomout", D_src=D, D_tgt=D_tgt)
 
 
-@pytest.mark.parametrize("module, name, call", [
-    ("ot", "gw", lambda: peers.gromov_wasserstein(np.zeros((2, 2)), np.zeros((2, 2)))),
-    ("ot", "entropic-gw", lambda: peers.entropic_gromov_wasserstein(np.zeros((2, 2)), np.zeros((2, 2)))),
-    ("pyFM", "zoomout", lambda: peers.zoomout(None, None, [0], [0], np.zeros((1, 1)))),
-])
+@pytest.mark.parametrize(
+    "module, name, call",
+    [
+        ("ot", "gw", lambda: peers.gromov_wasserstein(np.zeros((2, 2)), np.zeros((2, 2)))),
+        ("ot", "entropic-gw", lambda: peers.entropic_gromov_wasserstein(np.zeros((2, 2)), np.zeros((2, 2)))),
+        ("pyFM", "zoomout", lambda: peers.zoomout(None, None, [0], [0], np.zeros((1, 1)))),
+    ],
+)
 def test_missing_dependency_names_the_pip_command(monkeypatch, module, name, call):
     monkeypatch.setitem(sys.modules, module, None)  # makes `import module` raise ImportError
     with pytest.raises(ConfigError, match=f"peer '{name}' needs") as e:
