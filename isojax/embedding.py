@@ -94,7 +94,8 @@ def spectral_embedding(
       sigma: Gaussian width on normalised distances (the paper: 1).
       k: number of eigenvectors K (static).
       solver: ``"eigh"`` (full dense eigendecomposition), ``"subspace"`` (block power iteration, for large n) or
-        ``"auto"``: eigh below 600 bases, subspace iteration from there on (static).
+        ``"auto"``: eigh below 128 bases, subspace iteration from there on (static). On the meshes of
+        ../shared/data the two agree to 1e-5 (relative), and eigh costs seconds from a few hundred bases on.
       iters, oversample: iterations and extra vectors of the subspace solver (static).
 
     Returns:
@@ -108,7 +109,7 @@ def spectral_embedding(
     m = _mask(D, mask)
     A = gaussian_affinity(D, m, sigma)
     if solver == "auto":
-        solver = "eigh" if D.shape[0] < 600 else "subspace"
+        solver = "eigh" if D.shape[0] < 128 else "subspace"
     if solver == "eigh":
         lam, V = _leading_eigh(A, k)
     elif solver == "subspace":

@@ -68,8 +68,8 @@ class _Ctx(NamedTuple):
     tol: jax.Array
 
 
-def _v_rows(ctx, img, i, cands, exclude=None):
-    """v_iso(s_i | t) for each t in ``cands`` ``[c]``, with ``img[j] = D_tgt[perm_j]`` the current image rows.
+def _v_rows(ctx, perm, i, cands, exclude=None):
+    """v_iso(s_i | t) for each t in ``cands`` ``[c]`` under the current map ``perm``.
 
     The self term is dropped (it is zero once s_i is sent to t); ``exclude`` drops one more source (a swap partner).
     """
@@ -77,7 +77,9 @@ def _v_rows(ctx, img, i, cands, exclude=None):
     w = ctx.valid & (jnp.arange(n) != i)
     if exclude is not None:
         w = w & (jnp.arange(n) != exclude)
-    diff = jnp.abs(ctx.D_src[i][:, None] - img[:, cands])  # [n, c]
+    # Gathered from D_tgt each time rather than carried as an [n, m] "image rows" matrix: a big loop carry that is
+    # read and updated every step makes XLA copy it every step.
+    diff = jnp.abs(ctx.D_src[i][:, None] - ctx.D_tgt[cands][:, jnp.maximum(perm, 0)].T)  # [n, c]
     return jnp.sum(jnp.where(w[:, None], diff, 0.0), axis=0) / ctx.count
 
 
@@ -90,11 +92,16 @@ def _candidates(ctx, perm, i, max_ties):
     voted = ctx.nbr_t[tr]  # [k, k] neighbours of the neighbours' matches
     vote_ok = ok[:, None] & ctx.nbr_t_ok[tr]
     votes = jnp.zeros(m, ctx.D_tgt.dtype).at[voted.reshape(-1)].add(vote_ok.reshape(-1).astype(ctx.D_tgt.dtype))
-    top, cand = jax.lax.top_k(votes, min(max_ties, m))
-    return cand, (top == top[0]) & (top > 0)
+    # The most voted targets by repeated argmax: XLA's CPU top_k sorts, which costs far more inside the loop.
+    def take(v, _):
+        c = jnp.argmax(v)
+        return v.at[c].set(-1.0), (c, v[c])
+
+    _, (cand, top) = jax.lax.scan(take, votes, None, length=min(max_ties, m))
+    return cand.astype(jnp.int32), (top == top[0]) & (top > 0)
 
 
-def _propose(ctx, perm, img, holder_of, i, moves, max_ties):
+def _propose(ctx, perm, holder_of, i, moves, max_ties):
     """The move for s_i in the current state.
 
     Returns ``(tc, acc1, sp, acc2, gain)``: s_i takes ``tc`` if ``acc1``; s_i^+ = ``sp`` takes s_i's old target if
@@ -104,10 +111,10 @@ def _propose(ctx, perm, img, holder_of, i, moves, max_ties):
     active = ctx.valid[i]
     cand, cand_ok = _candidates(ctx, perm, i, max_ties)
     cand_ok = cand_ok & (cand != tj)
-    v_j = _v_rows(ctx, img, i, tj[None])[0]
+    v_j = _v_rows(ctx, perm, i, tj[None])[0]
     if moves == "paper":
         # Ties among the most voted are resolved by the minimum D_iso, i.e. the minimum v_iso(s_i | t_c).
-        v_c = jnp.where(cand_ok, _v_rows(ctx, img, i, cand), jnp.inf)
+        v_c = jnp.where(cand_ok, _v_rows(ctx, perm, i, cand), jnp.inf)
         c = jnp.argmin(v_c)
         tc, vc = cand[c], v_c[c]
         acc1 = active & (vc < v_j - ctx.tol)
@@ -115,8 +122,7 @@ def _propose(ctx, perm, img, holder_of, i, moves, max_ties):
         sp = holder_of(tc, i)
         has_sp = sp >= 0
         sp_safe = jnp.maximum(sp, 0)
-        img1 = img.at[i].set(ctx.D_tgt[tc])
-        v_sp = _v_rows(ctx, img1, sp_safe, jnp.stack([tj, tc]))
+        v_sp = _v_rows(ctx, perm.at[i].set(tc), sp_safe, jnp.stack([tj, tc]))  # tested after s_i took t_c
         acc2 = acc1 & has_sp & (v_sp[0] < v_sp[1] - ctx.tol)
         gain = jnp.where(acc1, v_j - vc, 0.0) + jnp.where(acc2, v_sp[1] - v_sp[0], 0.0)
         return tc, acc1, sp, acc2, gain
@@ -128,8 +134,8 @@ def _propose(ctx, perm, img, holder_of, i, moves, max_ties):
     sps_safe = jnp.maximum(sps, 0)
 
     def swap_gain(t, s, h):
-        vi = _v_rows(ctx, img, i, jnp.stack([tj, t]), exclude=jnp.where(h, s, -1))
-        vs = _v_rows(ctx, img, s, jnp.stack([t, tj]), exclude=i)
+        vi = _v_rows(ctx, perm, i, jnp.stack([tj, t]), exclude=jnp.where(h, s, -1))
+        vs = _v_rows(ctx, perm, s, jnp.stack([t, tj]), exclude=i)
         return (vi[0] - vi[1]) + jnp.where(h, vs[0] - vs[1], 0.0)
 
     g = jnp.where(cand_ok, jax.vmap(swap_gain)(cand, sps_safe, has), -jnp.inf)
@@ -138,13 +144,10 @@ def _propose(ctx, perm, img, holder_of, i, moves, max_ties):
     return cand[c], acc, sps[c], acc & has[c], jnp.where(acc, g[c], 0.0)
 
 
-def _apply(ctx, perm, img, i, tj, tc, acc1, sp, acc2):
+def _apply(perm, i, tj, tc, acc1, sp, acc2):
     sp_safe = jnp.maximum(sp, 0)
     perm = perm.at[i].set(jnp.where(acc1, tc, perm[i]))
-    img = img.at[i].set(jnp.where(acc1, ctx.D_tgt[tc], img[i]))
-    perm = perm.at[sp_safe].set(jnp.where(acc2, tj, perm[sp_safe]))
-    img = img.at[sp_safe].set(jnp.where(acc2, ctx.D_tgt[tj], img[sp_safe]))
-    return perm, img
+    return perm.at[sp_safe].set(jnp.where(acc2, tj, perm[sp_safe]))
 
 
 def _holder_fn(ctx, perm):
@@ -157,19 +160,19 @@ def _holder_fn(ctx, perm):
     return holder_of
 
 
-def _sequential_sweep(ctx, perm, img, moves, max_ties):
+def _sequential_sweep(ctx, perm, moves, max_ties):
     n = perm.shape[0]
 
     def step(i, state):
-        perm, img, count = state
-        tc, acc1, sp, acc2, _ = _propose(ctx, perm, img, _holder_fn(ctx, perm), i, moves, max_ties)
-        perm, img = _apply(ctx, perm, img, i, perm[i], tc, acc1, sp, acc2)
-        return perm, img, count + acc1.astype(jnp.int32) + acc2.astype(jnp.int32)
+        perm, count = state
+        tc, acc1, sp, acc2, _ = _propose(ctx, perm, _holder_fn(ctx, perm), i, moves, max_ties)
+        perm = _apply(perm, i, perm[i], tc, acc1, sp, acc2)
+        return perm, count + acc1.astype(jnp.int32) + acc2.astype(jnp.int32)
 
-    return jax.lax.fori_loop(0, n, step, (perm, img, jnp.int32(0)))
+    return jax.lax.fori_loop(0, n, step, (perm, jnp.int32(0)))
 
 
-def _batched_round(ctx, perm, img, d_old, moves, max_ties):
+def _batched_round(ctx, perm, d_old, moves, max_ties):
     """Every source's proposal at once; the best conflict-free subset whose joint move lowers D_iso is applied.
 
     Proposals are evaluated independently in the current state; two accepted ones never touch the same source or
@@ -180,7 +183,7 @@ def _batched_round(ctx, perm, img, d_old, moves, max_ties):
     n = perm.shape[0]
     m = ctx.D_tgt.shape[0]
     holder_of = _holder_fn(ctx, perm)
-    tc, acc1, sp, acc2, gain = jax.vmap(lambda i: _propose(ctx, perm, img, holder_of, i, moves, max_ties))(
+    tc, acc1, sp, acc2, gain = jax.vmap(lambda i: _propose(ctx, perm, holder_of, i, moves, max_ties))(
         jnp.arange(n)
     )
     order = jnp.argsort(-jnp.where(acc1, gain, -jnp.inf))
@@ -230,7 +233,7 @@ def _batched_round(ctx, perm, img, d_old, moves, max_ties):
     sel = selected(keep)
     n_moved = jnp.where(improved, jnp.sum(sel) + jnp.sum(sel & acc2), 0).astype(jnp.int32)
     perm = jnp.where(improved, p, perm)
-    return perm, ctx.D_tgt[jnp.maximum(perm, 0)], n_moved
+    return perm, n_moved
 
 
 @functools.partial(jax.jit, static_argnames=("mode", "moves", "max_sweeps", "max_neighbors", "max_ties"))
@@ -290,24 +293,23 @@ def greedy(
 
     d0 = cost(perm0)
     trace0 = jnp.full(max_sweeps + 1, d0)
-    img0 = D_tgt[jnp.maximum(perm0, 0)]
 
     def cond(s):
         return (s["sweep"] < max_sweeps) & (s["last_moves"] > 0)
 
     def body(s):
         if mode == "sequential":
-            perm, img, k = _sequential_sweep(ctx, s["perm"], s["img"], moves, max_ties)
+            perm, k = _sequential_sweep(ctx, s["perm"], moves, max_ties)
         elif mode == "batched":
-            perm, img, k = _batched_round(ctx, s["perm"], s["img"], s["d"], moves, max_ties)
+            perm, k = _batched_round(ctx, s["perm"], s["d"], moves, max_ties)
         else:
             raise ValueError(f"mode={mode!r} must be 'sequential' or 'batched'")
         d = cost(perm)
         sweep = s["sweep"] + 1
         trace = jnp.where(jnp.arange(max_sweeps + 1) >= sweep, d, s["trace"])
-        return dict(perm=perm, img=img, d=d, trace=trace, sweep=sweep, last_moves=k, total=s["total"] + k)
+        return dict(perm=perm, d=d, trace=trace, sweep=sweep, last_moves=k, total=s["total"] + k)
 
-    init = dict(perm=perm0, img=img0, d=d0, trace=trace0, sweep=jnp.int32(0), last_moves=jnp.int32(1),
+    init = dict(perm=perm0, d=d0, trace=trace0, sweep=jnp.int32(0), last_moves=jnp.int32(1),
                 total=jnp.int32(0))
     s = jax.lax.while_loop(cond, body, init)
     return GreedyResult(

@@ -9,6 +9,7 @@ matrices are padded to a bucket size, cast once to JAX's default float, and hand
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from contextlib import contextmanager
 
@@ -26,9 +27,9 @@ from .groundtruth import truth_distances
 from .mesh import load_mesh
 from .metrics import ground_truth_measures, orientation_agreement, tangent_directions
 from .sampling import Bases, bases_for_count, sample_bases
-from .signflip import align_signs, sign_patterns
+from .signflip import sign_flip_scores, sign_patterns
 
-__all__ = ["MatchResult", "match", "prepare", "bucket_size"]
+__all__ = ["MatchResult", "match", "prepare", "bucket_size", "spectral_stage", "refine_stage"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -161,11 +162,68 @@ def _sample(geo_src, geo_tgt, config: MatchConfig) -> tuple[Bases, Bases]:
     return b_src, b_tgt
 
 
-def _pad(D: np.ndarray, size: int, dtype) -> tuple[jax.Array, jax.Array]:
-    n = len(D)
-    P = np.zeros((size, size), dtype=np.float64)
-    P[:n, :n] = D
-    return jnp.asarray(P, dtype=dtype), jnp.asarray(np.arange(size) < n)
+def _pad(A: np.ndarray, shape: tuple[int, int], dtype) -> np.ndarray:
+    out = np.zeros(shape, dtype=dtype)
+    out[: A.shape[0], : A.shape[1]] = A
+    return out
+
+
+@functools.partial(jax.jit, static_argnames=("k", "n_cands", "chunk"))
+def spectral_stage(D_src, D_tgt, mask_src, mask_tgt, kappa=None, weights=(0.5, 0.5), *, sigma=1.0, k=6, n_cands=1,
+                   chunk=8):
+    """Stages 4-6 before the Hungarian, fused in one jitted call: both embeddings, all 2^K sign scores, and the
+    initial-matching cost of the ``n_cands`` best patterns.
+
+    Args:
+      D_src, D_tgt: ``[P, P]`` padded normalised base distances; mask_src, mask_tgt: ``[P]`` real bases.
+      kappa: optional ``[P, P]`` |kappa_i - kappa_j| patch-curvature differences (cost ``"l2+curvature"``).
+      weights: (w1, w2) of L2 and kappa.
+      sigma, k: the embedding's width and dimension; n_cands: how many sign patterns to cost (static); chunk: sign
+        patterns scored at once (static).
+
+    Returns:
+      ``(cands [n_cands], scores [2^k], C [n_cands, P, P], eigvals [2, k])``: the patterns in increasing L, every L,
+      and the cost matrices.
+    """
+    emb = jax.vmap(lambda D, msk: spectral_embedding(D, msk, sigma=sigma, k=k))(
+        jnp.stack([D_src, D_tgt]), jnp.stack([mask_src, mask_tgt]))
+    scores = sign_flip_scores(emb.coords[0], emb.coords[1], mask_src, mask_tgt, chunk_size=chunk)
+    cands = jnp.argsort(scores, stable=True)[:n_cands]
+    pats = jnp.asarray(sign_patterns(k), D_src.dtype)[cands]
+    C = jax.vmap(lambda p: l2_cost(emb.coords[0] * p, emb.coords[1]))(pats)
+    if kappa is not None:
+        C = jax.vmap(lambda c: combined_cost(c, kappa, weights[0], weights[1], mask_src, mask_tgt))(C)
+    return cands, scores, C, emb.eigvals
+
+
+@functools.partial(jax.jit, static_argnames=("mode", "moves", "max_sweeps", "max_neighbors", "max_ties"))
+def refine_stage(D_src, D_tgt, perm0, mask_src, mask_tgt, G=None, *, radius, neighbor_factor=2.0, tol=1e-7,
+                 mode="sequential", moves="paper", max_sweeps=20, max_neighbors=24, max_ties=8):
+    """Stage 7 and the measures, fused in one jitted call, for a batch of initial maps.
+
+    Args:
+      D_src, D_tgt, mask_src, mask_tgt: as `spectral_stage`.
+      perm0: ``[c, P]`` initial maps (one per sign-pattern candidate).
+      G: optional ``[P, P]`` ground-truth distances (`truth_distances`, padded) for D_ground and the floor.
+      radius ... max_ties: as `greedy`; ``mode="off"`` skips the greedy.
+
+    Returns:
+      ``(greedy, iso, gt)``: `GreedyResult` batched over candidates (None when off), `IsometryMeasures` of the
+      ``2c`` maps ``[perm0; perm]``, and `GroundTruthMeasures` of the same maps (None without G).
+    """
+    if mode == "off":
+        g, perm = None, perm0
+    else:
+        g = jax.vmap(lambda p0: greedy(D_src, D_tgt, p0, mask_src, mask_tgt, radius=radius,
+                                       neighbor_factor=neighbor_factor, tol=tol, mode=mode, moves=moves,
+                                       max_sweeps=max_sweeps, max_neighbors=max_neighbors, max_ties=max_ties))(perm0)
+        perm = g.perm
+    both = jnp.concatenate([perm0, perm])
+    iso = jax.vmap(isometry_measures, in_axes=(None, None, 0, None))(D_src, D_tgt, both, mask_src)
+    gt = None
+    if G is not None:
+        gt = jax.vmap(ground_truth_measures, in_axes=(None, 0, None, None))(G, both, mask_src, mask_tgt)
+    return g, iso, gt
 
 
 def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=None) -> MatchResult:
@@ -192,79 +250,73 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
         D_src_np = geo_src.pairwise(b_src.base_idx)
         D_tgt_np = geo_tgt.pairwise(b_tgt.base_idx)
     n, m = b_src.n, b_tgt.n
-    size = bucket_size(max(n, m))
-    dtype = jax.dtypes.canonicalize_dtype(np.float64)  # float32 unless the user enabled x64
+    r = b_src.radius
+    P = bucket_size(max(n, m))
+    dtype = jax.dtypes.canonicalize_dtype(np.float64)  # float32 unless the user enabled x64: the one cast
+    D_src, D_tgt = _pad(D_src_np, (P, P), dtype), _pad(D_tgt_np, (P, P), dtype)
+    mask_src, mask_tgt = np.arange(P) < n, np.arange(P) < m
+    M = 1 if config.flips == "paper" else min(config.flip_candidates, 2**config.k)
 
-    with tm("embedding"):
-        D_src, mask_src = _pad(D_src_np, size, dtype)
-        D_tgt, mask_tgt = _pad(D_tgt_np, size, dtype)
-        emb = jax.vmap(lambda D, msk: spectral_embedding(D, msk, sigma=config.sigma, k=config.k))(
-            jnp.stack([D_src, D_tgt]), jnp.stack([mask_src, mask_tgt])
-        )
-        jax.block_until_ready(emb)
-    with tm("sign_flips"):
-        sf = align_signs(emb.coords[0], emb.coords[1], mask_src, mask_tgt, chunk_size=config.sign_chunk)
-        scores = np.asarray(sf.scores)
-        if config.flips == "paper":
-            cands = np.array([int(sf.best)])
-        else:  # the best few patterns, each taken through assignment and greedy; orientation picks among them
-            cands = np.argsort(scores, kind="stable")[: min(config.flip_candidates, len(scores))]
-        pats = jnp.asarray(sign_patterns(config.k)[cands], dtype)
-        C = jax.vmap(lambda p: l2_cost(emb.coords[0] * p, emb.coords[1]))(pats)
+    with tm("spectral"):
+        kappa = None
         if config.cost == "l2+curvature":
             k_src = patch_curvature(geo_src.mesh, b_src, geo_src.diameter)
             k_tgt = patch_curvature(geo_tgt.mesh, b_tgt, geo_tgt.diameter)
-            kc = np.zeros((size, size))
-            kc[:n, :m] = np.abs(k_src[:, None] - k_tgt[None, :])
-            w1, w2 = config.curvature_weights
-            C = jax.vmap(lambda c: combined_cost(c, jnp.asarray(kc, dtype), w1, w2, mask_src, mask_tgt))(C)
-        jax.block_until_ready(C)
+            kappa = _pad(np.abs(k_src[:, None] - k_tgt[None, :]), (P, P), dtype)
+        cands, scores, C, _ = spectral_stage(D_src, D_tgt, mask_src, mask_tgt, kappa,
+                                             tuple(map(float, config.curvature_weights)), sigma=config.sigma,
+                                             k=config.k, n_cands=M, chunk=config.sign_chunk)
+        cands, scores, C = np.asarray(cands), np.asarray(scores), np.asarray(C)
     with tm("assignment"):
         if config.assignment == "scipy":
-            ms_np, mt_np = np.asarray(mask_src), np.asarray(mask_tgt)
-            perm0 = jnp.asarray(np.stack([linear_assignment(c, ms_np, mt_np) for c in np.asarray(C)]), jnp.int32)
+            perm0 = np.stack([linear_assignment(c, mask_src, mask_tgt) for c in C]).astype(np.int32)
         else:
-            perm0 = jax.vmap(hungarian, in_axes=(0, None, None))(C, mask_src, mask_tgt)
-        jax.block_until_ready(perm0)
+            perm0 = np.asarray(jax.vmap(hungarian, in_axes=(0, None, None))(C, mask_src, mask_tgt))
+    G = None
+    if ground_truth is not None:
+        with tm("ground_truth"):
+            G, reach, gt_description = truth_distances(ground_truth, geo_src, geo_tgt, b_src.base_idx,
+                                                       b_tgt.base_idx)
     with tm("greedy"):
-        if config.greedy == "off":
-            perm, n_sweeps, converged = perm0, np.zeros(len(cands), int), np.ones(len(cands), bool)
+        g, iso, gtm = refine_stage(D_src, D_tgt, perm0, mask_src, mask_tgt,
+                                   None if G is None else _pad(G, (P, P), dtype), radius=r,
+                                   neighbor_factor=config.neighbor_factor, tol=config.tol, mode=config.greedy,
+                                   moves=config.moves, max_sweeps=config.max_sweeps,
+                                   max_neighbors=config.max_neighbors, max_ties=config.max_ties)
+        iso, gtm = jax.tree_util.tree_map(np.asarray, (iso, gtm))
+        if g is None:
+            trace = np.repeat(iso.d_iso[:M, None], config.max_sweeps + 1, axis=1)
+            n_sweeps, converged = np.zeros(M, int), np.ones(M, bool)
+            perm = perm0
         else:
-            g = jax.vmap(
-                lambda p0: greedy(D_src, D_tgt, p0, mask_src, mask_tgt, radius=b_src.radius,
-                                  neighbor_factor=config.neighbor_factor, tol=config.tol, mode=config.greedy,
-                                  moves=config.moves, max_sweeps=config.max_sweeps,
-                                  max_neighbors=config.max_neighbors, max_ties=config.max_ties)
-            )(perm0)
-            perm, trace, n_sweeps, converged = g.perm, np.asarray(g.d_iso_trace), np.asarray(g.n_sweeps), np.asarray(
-                g.converged)
-        jax.block_until_ready(perm)
-    with tm("measures"):
-        meas = jax.vmap(isometry_measures, in_axes=(None, None, 0, None))(
-            D_src, D_tgt, jnp.concatenate([perm0, perm]), mask_src)
-        meas = jax.tree_util.tree_map(np.asarray, meas)
-        perm0_all, perm_all = np.asarray(perm0)[:, :n].astype(np.int64), np.asarray(perm)[:, :n].astype(np.int64)
-        M = len(cands)
-        d0_all, d_all = meas.d_iso[:M], meas.d_iso[M:]
-        if config.greedy == "off":
-            trace = np.repeat(d0_all[:, None], config.max_sweeps + 1, axis=1)
+            trace, n_sweeps, converged, perm = (np.asarray(x) for x in (g.d_iso_trace, g.n_sweeps, g.converged,
+                                                                         g.perm))
+    perm0_all, perm_all = perm0[:, :n].astype(np.int64), perm[:, :n].astype(np.int64)
+    d0_all, d_all = iso.d_iso[:M], iso.d_iso[M:]
     with tm("orientation"):
-        r = b_src.radius
         cut = config.neighbor_factor * r
-        sg_src = tangent_directions(geo_src, b_src.base_idx, r)
-        sg_tgt = tangent_directions(geo_tgt, b_tgt.base_idx, r)
-        orient0_all = np.array([orientation_agreement(sg_src, sg_tgt, p, D_src_np, cut) for p in perm0_all])
-        orient_all = np.array([orientation_agreement(sg_src, sg_tgt, p, D_src_np, cut) for p in perm_all])
+        fr_src = tangent_directions(geo_src, b_src.base_idx, r)
+        fr_tgt = tangent_directions(geo_tgt, b_tgt.base_idx, r)
+        orient0_all = np.array([orientation_agreement(fr_src, fr_tgt, p, D_src_np, cut) for p in perm0_all])
+        orient_all = np.array([orientation_agreement(fr_src, fr_tgt, p, D_src_np, cut) for p in perm_all])
         # Candidates are in increasing L: keep the paper's choice unless its map reverses orientation (a mirror
         # flip), else the next one that keeps it. Choosing by D_iso instead would trade mirror flips for
         # orientation-keeping "rotation" flips, which D_iso cannot tell from the truth at this scale.
         keeps = np.flatnonzero(np.nan_to_num(orient_all, nan=1.0) >= 0.5)
         c = int(keeps[0]) if len(keeps) else 0
     perm0_np, perm_np = perm0_all[c], perm_all[c]
-    gt_out, G = None, None
-    if ground_truth is not None:
-        with tm("ground_truth"):
-            gt_out, G = _ground_truth_block(ground_truth, geo_src, geo_tgt, b_src, b_tgt, perm0_np, perm_np, r)
+    gt_out = None
+    if G is not None:
+        gt_out = {
+            "ground_truth": gt_description,
+            "gt_extension_max": float(reach.max()) / r,
+            "d_ground_initial": float(gtm.d_ground[c]) / r,
+            "v_ground_max_initial": float(gtm.v_ground_max[c]) / r,
+            "d_ground": float(gtm.d_ground[M + c]) / r,
+            "v_ground_max": float(gtm.v_ground_max[M + c]) / r,
+            "d_ground_floor": float(gtm.floor[M + c]) / r,
+            "n_scored": int(gtm.n_scored[M + c]),
+        }
     candidates = [
         dict(pattern=int(cands[i]), signs=sign_patterns(config.k)[cands[i]].astype(int).tolist(),
              score=float(scores[cands[i]]), d_iso_initial=float(d0_all[i]) / r, d_iso=float(d_all[i]) / r,
@@ -281,8 +333,8 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
         radius=r,
         d_iso_initial=float(d0_all[c]) / r,
         d_iso=float(d_all[c]) / r,
-        v_iso_max_initial=float(meas.v_iso_max[c]) / r,
-        v_iso_max=float(meas.v_iso_max[M + c]) / r,
+        v_iso_max_initial=float(iso.v_iso_max[c]) / r,
+        v_iso_max=float(iso.v_iso_max[M + c]) / r,
         d_iso_trace=np.asarray(trace[c], dtype=np.float64) / r,
         n_sweeps=int(n_sweeps[c]),
         converged=bool(converged[c]),
@@ -298,20 +350,3 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
         gt_distances=G,
         config=config,
     )
-
-
-def _ground_truth_block(spec, geo_src, geo_tgt, b_src, b_tgt, perm0, perm, r) -> tuple[dict, np.ndarray]:
-    G, reach, description = truth_distances(spec, geo_src, geo_tgt, b_src.base_idx, b_tgt.base_idx)
-    g = jax.vmap(ground_truth_measures, in_axes=(None, 0))(jnp.asarray(G), jnp.asarray(np.stack([perm0, perm])))
-    g = jax.tree_util.tree_map(np.asarray, g)
-    out = {
-        "ground_truth": description,
-        "gt_extension_max": float(reach.max()) / r,
-        "d_ground_initial": float(g.d_ground[0]) / r,
-        "v_ground_max_initial": float(g.v_ground_max[0]) / r,
-        "d_ground": float(g.d_ground[1]) / r,
-        "v_ground_max": float(g.v_ground_max[1]) / r,
-        "d_ground_floor": float(g.floor[1]) / r,
-        "n_scored": int(g.n_scored[1]),
-    }
-    return out, G
