@@ -24,9 +24,10 @@ from .config import MatchConfig
 from .datasets import Dataset, Pair, open_dataset
 from .errors import ConfigError
 from .geodesics import MeshGeodesics
-from .groundtruth import truth_distances
+from .groundtruth import identity_map, truth_distances
 from .mesh import load_mesh
 from .metrics import Frames, orientation_agreement, princeton_curve, tangent_directions
+from .pipeline import match
 from .protocol import shuffle_and_move
 
 __all__ = ["PairContext", "pair_context", "score_map", "evaluate_pair", "run_evaluation", "PROTOCOLS",
@@ -154,12 +155,9 @@ class _ShapeCache:
 
 def evaluate_pair(pair: Pair, cache: _ShapeCache, config: MatchConfig, peers=()) -> list[dict]:
     """All methods on one pair: one dict per method (isojax variants with their before-greedy measures)."""
-    import isojax  # the pipeline; imported here to keep `isojax.evaluation` importable on its own
-
     geo_src = cache.source(pair.source)
     geo_tgt, moved = cache.target(pair.target)
-    gt = isojax.identity_map(geo_src.mesh.n_input_vertices) if isinstance(pair.ground_truth, str) \
-        else pair.ground_truth
+    gt = identity_map(geo_src.mesh.n_input_vertices) if isinstance(pair.ground_truth, str) else pair.ground_truth
     gt_sym = pair.symmetric
     if moved is not None:
         gt = moved.carry(gt)
@@ -168,7 +166,7 @@ def evaluate_pair(pair: Pair, cache: _ShapeCache, config: MatchConfig, peers=())
     base = dict(pair=pair.name, group=pair.group, source=str(pair.source), target=str(pair.target))
     for method, cfg in _methods(config).items():
         t = time.perf_counter()
-        res = isojax.match(geo_src, geo_tgt, cfg, ground_truth=gt)
+        res = match(geo_src, geo_tgt, cfg, ground_truth=gt)
         seconds = time.perf_counter() - t
         if ctx is None:
             ctx, first = pair_context(res, geo_src, geo_tgt, gt, gt_sym), res
