@@ -34,6 +34,7 @@ class MeshGeodesics:
         self.mesh = mesh if isinstance(mesh, Mesh) else load_mesh(mesh)
         self.graph = edge_graph(self.mesh)
         self._rows: dict[int, np.ndarray] = {}
+        self._block: tuple[bytes, np.ndarray] | None = None  # the last batch returned by `rows`
 
     @property
     def n_vertices(self) -> int:
@@ -51,19 +52,28 @@ class MeshGeodesics:
           sources: ``[s]`` vertex indices.
 
         Returns:
-          ``[s, nv]`` float64 distances from each source to every vertex. Rows not cached yet are computed in one
-          scipy call and cached.
+          ``[s, nv]`` float64 read-only distances from each source to every vertex. Rows not cached yet are computed
+          in one scipy call and cached; asking again for the same sources returns the same array without a copy.
         """
         sources = np.asarray(sources, dtype=np.int64).reshape(-1)
+        key = sources.tobytes()
+        if self._block is not None and self._block[0] == key:
+            return self._block[1]
         missing = np.array([s for s in dict.fromkeys(sources.tolist()) if s not in self._rows], dtype=np.int64)
         if missing.size:
             new = csgraph.dijkstra(self.graph, directed=True, indices=missing)
+            new.setflags(write=False)
             for s, row in zip(missing.tolist(), new, strict=True):
-                row.setflags(write=False)
-                self._rows[s] = row
+                self._rows[s] = row  # views into one block: no copy
+            if np.array_equal(missing, sources):
+                self._block = (key, new)
+                return new
         if sources.size == 0:
             return np.zeros((0, self.n_vertices))
-        return np.stack([self._rows[s] for s in sources.tolist()])
+        out = np.stack([self._rows[s] for s in sources.tolist()])
+        out.setflags(write=False)
+        self._block = (key, out)
+        return out
 
     def ball(self, source: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """Vertices within ``radius`` (mesh units) of ``source``, by a Dijkstra cut off at the radius (not cached).
@@ -117,7 +127,7 @@ class MeshGeodesics:
     def pairwise(self, base_idx) -> np.ndarray:
         """Normalised ``[n, n]`` float64 distances between the given vertices, symmetrised, zero diagonal."""
         base_idx = np.asarray(base_idx, dtype=np.int64)
-        D = self.normalized_rows(base_idx)[:, base_idx]
+        D = self.rows(base_idx)[:, base_idx] / self.diameter
         D = 0.5 * (D + D.T)
         np.fill_diagonal(D, 0.0)
         return D
@@ -139,6 +149,7 @@ class MeshGeodesics:
         """Drop the cached rows (the diameter estimate is kept)."""
         keep = self.__dict__.get("diameter")
         self._rows.clear()
+        self._block = None
         if keep is not None:
             self.__dict__["diameter"] = keep
 

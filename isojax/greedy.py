@@ -79,8 +79,8 @@ def _v_rows(ctx, perm, i, cands, exclude=None):
         w = w & (jnp.arange(n) != exclude)
     # Gathered from D_tgt each time rather than carried as an [n, m] "image rows" matrix: a big loop carry that is
     # read and updated every step makes XLA copy it every step.
-    diff = jnp.abs(ctx.D_src[i][:, None] - ctx.D_tgt[cands][:, jnp.maximum(perm, 0)].T)  # [n, c]
-    return jnp.sum(jnp.where(w[:, None], diff, 0.0), axis=0) / ctx.count
+    diff = jnp.abs(ctx.D_src[i][None, :] - ctx.D_tgt[cands[:, None], jnp.maximum(perm, 0)[None, :]])  # [c, n]
+    return jnp.sum(jnp.where(w[None, :], diff, 0.0), axis=1) / ctx.count
 
 
 def _candidates(ctx, perm, i, max_ties):
@@ -91,14 +91,24 @@ def _candidates(ctx, perm, i, max_ties):
     tr = jnp.maximum(perm[nb], 0)
     voted = ctx.nbr_t[tr]  # [k, k] neighbours of the neighbours' matches
     vote_ok = ok[:, None] & ctx.nbr_t_ok[tr]
-    votes = jnp.zeros(m, ctx.D_tgt.dtype).at[voted.reshape(-1)].add(vote_ok.reshape(-1).astype(ctx.D_tgt.dtype))
-    # The most voted targets by repeated argmax: XLA's CPU top_k sorts, which costs far more inside the loop.
-    def take(v, _):
-        c = jnp.argmax(v)
-        return v.at[c].set(-1.0), (c, v[c])
-
-    _, (cand, top) = jax.lax.scan(take, votes, None, length=min(max_ties, m))
-    return cand.astype(jnp.int32), (top == top[0]) & (top > 0)
+    flat, flat_ok = voted.reshape(-1), vote_ok.reshape(-1)
+    votes = jnp.zeros(m, ctx.D_tgt.dtype).at[flat].add(flat_ok.astype(ctx.D_tgt.dtype))
+    # The most voted targets, lowest index first among equal votes, by repeated argmax (unrolled; XLA's CPU top_k
+    # sorts, which costs far more inside the loop) over whichever is shorter: all m targets, or the k^2 voted entries
+    # (only voted targets can win). Votes are small integers, so votes * (m + 1) - index is an exact sort key.
+    if flat.shape[0] < m:
+        ids, key = flat, jnp.where(flat_ok, votes[flat] * (m + 1) - flat, -1.0)
+    else:
+        ids = jnp.arange(m, dtype=flat.dtype)
+        key = votes * (m + 1) - ids
+    cand, top = [], []
+    for _ in range(min(max_ties, m)):
+        j = jnp.argmax(key)
+        cand.append(ids[j])
+        top.append(votes[ids[j]])
+        key = jnp.where(ids == ids[j], -jnp.inf, key)
+    cand, top = jnp.stack(cand).astype(jnp.int32), jnp.stack(top)
+    return cand, (top == top[0]) & (top > 0)
 
 
 def _propose(ctx, perm, holder_of, i, moves, max_ties):

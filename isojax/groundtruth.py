@@ -170,5 +170,5 @@ def truth_distances(spec, geo_src, geo_tgt, src_base_idx, tgt_base_idx) -> tuple
     gt = parse_ground_truth(spec, geo_src.mesh.n_input_vertices, geo_tgt.mesh.n_input_vertices)
     gt = in_loaded_indices(gt, geo_src.mesh, geo_tgt.mesh)
     images, reach = true_images(gt, geo_src, src_base_idx)
-    G = geo_tgt.normalized_rows(tgt_base_idx)[:, images].T
+    G = geo_tgt.rows(tgt_base_idx)[:, images].T / geo_tgt.diameter
     return G, reach, gt.description

@@ -143,14 +143,17 @@ def tangent_directions(geo, base_idx, radius: float, ball: float = 0.3) -> Frame
     N = vertex_normals(V, geo.mesh.faces)[base_idx]
     rows = geo.rows(base_idx)  # [n, nv], cached
     g = geo.graph
-    U = np.zeros((len(base_idx), len(base_idx), 3))
+    n = len(base_idx)
+    entry = np.empty((n, n), dtype=np.int64)
     for a, va in enumerate(base_idx):
         ring = g.data[g.indptr[va] : g.indptr[va + 1]].max()
-        idx, _ = geo.ball(int(va), max(ball * radius * geo.diameter, ring * (1.0 + 1e-9)))
-        entry = idx[np.argmin(rows[:, idx], axis=1)]  # [n] where each base's path enters the ball
-        u = V[entry] - V[va]
-        u -= np.outer(u @ N[a], N[a])
-        U[a] = u / np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300) * (entry != va)[:, None]
+        # rows[a] is the full row from base a, so its ball is a threshold, no new Dijkstra.
+        idx = np.flatnonzero(rows[a] <= max(ball * radius * geo.diameter, ring * (1.0 + 1e-9)))
+        entry[a] = idx[np.argmin(rows[:, idx], axis=1)]  # where each base's path enters a's ball
+    U = V[entry] - V[base_idx][:, None, :]
+    U -= np.einsum("abx,ax->ab", U, N)[:, :, None] * N[:, None, :]
+    U /= np.maximum(np.linalg.norm(U, axis=2, keepdims=True), 1e-300)
+    U *= (entry != base_idx[:, None])[:, :, None]
     return Frames(U, N)
 
 
@@ -165,16 +168,18 @@ def orientation_signs(frames: Frames, a, b, c, min_sin: float = 0.2) -> np.ndarr
 def neighbour_triples(D: np.ndarray, cutoff: float) -> np.ndarray:
     """``[t, 3]`` triples (a, b, c), b != c both base neighbours of a (within ``cutoff``), every ordered pair."""
     A = (np.asarray(D) <= cutoff) & ~np.eye(len(D), dtype=bool)
-    out = []
-    for a in range(len(A)):
-        nb = np.flatnonzero(A[a])
-        b, c = np.meshgrid(nb, nb, indexing="ij")
-        keep = b != c
-        out.append(np.stack([np.full(keep.sum(), a), b[keep], c[keep]], axis=1))
-    return np.concatenate(out).astype(np.int64) if out else np.zeros((0, 3), np.int64)
+    rows, cols = np.nonzero(A)  # row-major: each base's neighbours are contiguous
+    deg = np.bincount(rows, minlength=len(A))
+    start = np.cumsum(deg) - deg
+    rep = deg[rows]  # edge (a, b) pairs with each of a's deg[a] neighbours c
+    a, b = np.repeat(rows, rep), np.repeat(cols, rep)
+    offset = np.arange(rep.sum()) - np.repeat(np.cumsum(rep) - rep, rep)
+    c = cols[np.repeat(start[rows], rep) + offset]
+    keep = b != c
+    return np.stack([a[keep], b[keep], c[keep]], axis=1).astype(np.int64)
 
 
-def orientation_agreement(frames_src: Frames, frames_tgt: Frames, perm, D_src, cutoff) -> float:
+def orientation_agreement(frames_src: Frames, frames_tgt: Frames, perm, D_src, cutoff, triples=None) -> float:
     """Fraction of local orientations the map keeps, over triples (a, b, c) with b, c base neighbours of a.
 
     A correct map keeps nearly all of them (near 1); a whole-body left/right flip is an orientation-reversing
@@ -186,9 +191,10 @@ def orientation_agreement(frames_src: Frames, frames_tgt: Frames, perm, D_src, c
       frames_src: `Frames` of the source bases; frames_tgt: of the target bases.
       perm: ``[n]`` matched target base per source base, -1 for none.
       D_src: ``[n, n]`` normalised source base distances; cutoff: neighbour radius (2r).
+      triples: `neighbour_triples` ``(D_src, cutoff)``, if already computed (several maps of one pair).
     """
     perm = np.asarray(perm)
-    tri = neighbour_triples(D_src, cutoff)
+    tri = neighbour_triples(D_src, cutoff) if triples is None else triples
     img = perm[tri]
     ok = np.all(img >= 0, axis=1)
     tri, img = tri[ok], img[ok]

@@ -25,7 +25,7 @@ from .geodesics import MeshGeodesics
 from .greedy import greedy
 from .groundtruth import truth_distances
 from .mesh import load_mesh
-from .metrics import ground_truth_measures, orientation_agreement, tangent_directions
+from .metrics import ground_truth_measures, neighbour_triples, orientation_agreement, tangent_directions
 from .sampling import Bases, bases_for_count, sample_bases
 from .signflip import sign_flip_scores, sign_patterns
 
@@ -297,8 +297,9 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
         cut = config.neighbor_factor * r
         fr_src = tangent_directions(geo_src, b_src.base_idx, r)
         fr_tgt = tangent_directions(geo_tgt, b_tgt.base_idx, r)
-        orient0_all = np.array([orientation_agreement(fr_src, fr_tgt, p, D_src_np, cut) for p in perm0_all])
-        orient_all = np.array([orientation_agreement(fr_src, fr_tgt, p, D_src_np, cut) for p in perm_all])
+        tri = neighbour_triples(D_src_np, cut)
+        orient0_all, orient_all = (np.array([orientation_agreement(fr_src, fr_tgt, p, D_src_np, cut, tri) for p in ps])
+                                   for ps in (perm0_all, perm_all))
         # Candidates are in increasing L: keep the paper's choice unless its map reverses orientation (a mirror
         # flip), else the next one that keeps it. Choosing by D_iso instead would trade mirror flips for
         # orientation-keeping "rotation" flips, which D_iso cannot tell from the truth at this scale.

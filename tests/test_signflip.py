@@ -52,7 +52,15 @@ def test_scores_equal_a_python_loop(n, m, k):
     ref = loop_scores(S, T)
     assert got.shape == (2**k,)
     for signs, L in ref.items():
-        assert got[pattern_index(signs)] == pytest.approx(L, rel=1e-5)
+        # float32, and |s|^2 + |t|^2 - 2 s.t loses ~1e-5 to cancellation; exact in float64 (next test)
+        assert got[pattern_index(signs)] == pytest.approx(L, rel=1e-4)
+
+
+def test_scores_equal_a_python_loop_in_float64(jax_enable_x64):
+    S, T, _ = embeddings(22, 15, 3, seed=40)
+    got = np.asarray(sign_flip_scores(jnp.asarray(S, jnp.float64), jnp.asarray(T, jnp.float64)))
+    for signs, L in loop_scores(S, T).items():
+        assert got[pattern_index(signs)] == pytest.approx(L, rel=1e-9)
 
 
 def test_align_signs_picks_the_argmin():
