@@ -201,3 +201,26 @@ def test_diameter_does_not_depend_on_the_vertex_order_of_a_symmetric_mesh(icosph
     d = MeshGeodesics(icosphere).diameter
     for seed in range(3):
         assert MeshGeodesics(shuffled(icosphere, seed)).diameter == pytest.approx(d, rel=1e-9)
+
+
+def test_rows_split_with_helper_processes_equal_one_scipy_call(blob):
+    """Rows computed partly by the helper processes equal scipy's own, and a dead helper changes nothing."""
+    import time
+
+    from isojax import geodesics as G
+
+    geo = MeshGeodesics(blob)
+    sources = np.arange(0, blob.n_vertices, 2)[:320]  # enough work (320 x 642 vertices) to be split
+    ref = csgraph.dijkstra(geo.graph, directed=True, indices=sources)
+    if G.dijkstra_workers() == 0:
+        pytest.skip("no helper processes on this machine (one CPU, or ISOJAX_DIJKSTRA_WORKERS=0)")
+    deadline = time.perf_counter() + 20
+    while not G._POOL.available() and time.perf_counter() < deadline:
+        time.sleep(0.05)
+    assert G._POOL.available(), "the helper process never reported ready"
+    np.testing.assert_array_equal(geo.rows(sources), ref)
+    # A helper that died: the rows are computed here instead, and the pool is switched off.
+    G._POOL.procs[0].kill()
+    G._POOL.procs[0].wait()
+    again = MeshGeodesics(blob)
+    np.testing.assert_array_equal(again.rows(sources[::-1]), ref[::-1])

@@ -1,0 +1,47 @@
+"""A helper process that runs scipy's Dijkstra for the parent (see `isojax.geodesics`); a plain script, not a module.
+
+scipy.sparse.csgraph.dijkstra holds the GIL, so threads cannot run two at once; a second process can. This file is run
+as ``python _rowworker.py`` so that it imports only NumPy and SciPy (importing the isojax package would import JAX).
+It reads pickled requests on stdin and writes pickled replies on stdout:
+
+    ("graph", key, indptr, indices, data, n)  -> nothing (the graph is kept under key)
+    ("rows", key, sources)                     -> [len(sources), n] float64 rows, or an exception
+    ("drop", key)                              -> nothing
+"""
+
+import pickle
+import sys
+
+import numpy as np
+import scipy.sparse
+from scipy.sparse import csgraph
+
+
+def main() -> None:
+    inp, out = sys.stdin.buffer, sys.stdout.buffer
+    graphs = {}
+    pickle.dump("ready", out, protocol=pickle.HIGHEST_PROTOCOL)
+    out.flush()
+    while True:
+        try:
+            msg = pickle.load(inp)
+        except EOFError:
+            return
+        kind = msg[0]
+        if kind == "graph":
+            _, key, indptr, indices, data, n = msg
+            graphs[key] = scipy.sparse.csr_matrix((data, indices, indptr), shape=(n, n))
+        elif kind == "drop":
+            graphs.pop(msg[1], None)
+        elif kind == "rows":
+            _, key, sources = msg
+            try:
+                reply = csgraph.dijkstra(graphs[key], directed=True, indices=np.asarray(sources, dtype=np.int64))
+            except Exception as e:  # reported to the parent, which then computes the rows itself
+                reply = e
+            pickle.dump(reply, out, protocol=pickle.HIGHEST_PROTOCOL)
+            out.flush()
+
+
+if __name__ == "__main__":
+    main()
