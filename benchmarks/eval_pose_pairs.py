@@ -22,8 +22,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import baseline_numpy  # noqa: E402
+import jax  # noqa: E402
 
 import isojax  # noqa: E402
+from isojax.pipeline import _pad, bucket_size, refine_stage, spectral_stage  # noqa: E402
 from isojax.protocol import shuffle_and_move  # noqa: E402
 
 DATA = Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
@@ -51,9 +53,7 @@ def pose_pairs() -> list[tuple[str, Path, Path]]:
     return pairs
 
 
-def run_baseline(src_mesh, tgt_mesh, gt_tgt, radius, sampling, seed):
-    res = baseline_numpy.baseline_match(src_mesh.vertices, src_mesh.faces, tgt_mesh.vertices, tgt_mesh.faces,
-                                        radius=radius, sampling=sampling, seed=seed)
+def baseline_scores(res, gt_tgt, radius):
     out = {"time": res["timings"]["total"], "d_iso_initial": res["d_iso0"] / radius, "d_iso": res["d_iso"] / radius,
            "n_bases": [len(res["src_bases"]), len(res["tgt_bases"])]}
     for tag, p in (("_initial", res["perm0"]), ("", res["perm"])):
@@ -67,59 +67,87 @@ def run_baseline(src_mesh, tgt_mesh, gt_tgt, radius, sampling, seed):
     return out
 
 
+def same_bases_check(res) -> bool:
+    """isojax's kernels on the baseline's own base distances: the same initial map and the same greedy result?"""
+    Ds, Dt = res["D_src"], res["D_tgt"]
+    n, m = len(Ds), len(Dt)
+    P = bucket_size(max(n, m))
+    dt = jax.dtypes.canonicalize_dtype(np.float64)
+    Dsp, Dtp = _pad(Ds, (P, P), dt), _pad(Dt, (P, P), dt)
+    ms, mt = np.arange(P) < n, np.arange(P) < m
+    _, _, C, _ = spectral_stage(Dsp, Dtp, ms, mt)
+    p0 = isojax.linear_assignment(np.asarray(C[0]), ms, mt)
+    g, _, _ = refine_stage(Dsp, Dtp, p0[None].astype(np.int32), ms, mt, radius=res["radius"])
+    return bool(np.array_equal(p0[:n], res["perm0"]) and np.array_equal(np.asarray(g.perm[0])[:n], res["perm"]))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--radius", type=float, default=0.1)
     ap.add_argument("--sampling", nargs="+", default=["random", "lowest"])
     ap.add_argument("--limit", type=int, default=None, help="first N pairs only")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=None, help="write one JSON line per pair and method")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2],
+                    help="each pair is run once per seed; pair k, seed s samples with seed 1000 s + k")
+    ap.add_argument("--out", default=None, help="write one JSON line per pair, seed and method")
     args = ap.parse_args(argv)
     if not DATA.is_dir():
         print(f"{DATA} not found: this benchmark needs the shared data set", file=sys.stderr)
         return 2
     pairs = pose_pairs()[: args.limit]
-    rows = []
+    rows, same = [], []
     for k, (ds, a, b) in enumerate(pairs):
         src = isojax.MeshGeodesics(isojax.load_mesh(a))
-        moved = shuffle_and_move(b, seed=args.seed + 1000 + k)
+        moved = shuffle_and_move(b, seed=1000 + k)
         tgt = isojax.MeshGeodesics(moved.mesh)
         gt = moved.carry(isojax.identity_map(src.n_vertices))
         gt_vertex = np.empty(src.n_vertices, dtype=np.int64)
         gt_vertex[gt.src] = gt.tgt
-        for sampling in args.sampling:
-            base = dict(dataset=ds, source=a.name, target=b.name, sampling=sampling, radius=args.radius)
-            for method, flips in (("isojax", "paper"), ("isojax+orient", "orientation")):
-                cfg = isojax.MatchConfig(radius=args.radius, sampling=sampling, seed=args.seed, flips=flips)
-                t = time.perf_counter()
-                r = isojax.match(src, tgt, cfg, ground_truth=gt)
-                el = time.perf_counter() - t
-                g = r.ground_truth
-                rows.append(dict(base, method=method, time=el, n_bases=[len(r.source_bases), len(r.target_bases)],
-                                 d_iso_initial=r.d_iso_initial, d_iso=r.d_iso, v_iso_max=r.v_iso_max,
-                                 d_ground_initial=g["d_ground_initial"], d_ground=g["d_ground"],
-                                 v_ground_max=g["v_ground_max"], d_ground_floor=g["d_ground_floor"],
-                                 orientation=r.orientation, sweeps=r.n_sweeps))
-            bl = run_baseline(src.mesh, tgt.mesh, gt_vertex, args.radius, sampling, args.seed)
-            rows.append(dict(base, method="numpy-baseline", **bl))
-            for row in rows[-3:]:
-                print(f"{ds:15s} {a.stem:>9s}->{b.stem:<9s} {sampling:6s} {row['method']:14s} "
-                      f"n={row['n_bases'][0]:3d}/{row['n_bases'][1]:3d} "
-                      f"Diso {row['d_iso_initial']:.3f}->{row['d_iso']:.3f} "
-                      f"Dg {row['d_ground_initial']:.2f}->{row['d_ground']:.2f} floor {row['d_ground_floor']:.2f} "
-                      f"vg* {row['v_ground_max']:.2f} t {row['time']:.2f}s", flush=True)
+        for s in args.seeds:
+            seed = 1000 * s + k  # a different draw for every pair: pairs share source meshes
+            for sampling in args.sampling:
+                base = dict(dataset=ds, source=a.name, target=b.name, sampling=sampling, radius=args.radius,
+                            seed=seed)
+                for method, flips in (("isojax", "paper"), ("isojax+orient", "orientation")):
+                    cfg = isojax.MatchConfig(radius=args.radius, sampling=sampling, seed=seed, flips=flips)
+                    t = time.perf_counter()
+                    r = isojax.match(src, tgt, cfg, ground_truth=gt)
+                    el = time.perf_counter() - t
+                    g = r.ground_truth
+                    rows.append(dict(base, method=method, time=el, n_bases=[len(r.source_bases),
+                                                                           len(r.target_bases)],
+                                     d_iso_initial=r.d_iso_initial, d_iso=r.d_iso, v_iso_max=r.v_iso_max,
+                                     d_ground_initial=g["d_ground_initial"], d_ground=g["d_ground"],
+                                     v_ground_max=g["v_ground_max"], d_ground_floor=g["d_ground_floor"],
+                                     orientation=r.orientation, sweeps=r.n_sweeps))
+                res = baseline_numpy.baseline_match(src.mesh.vertices, src.mesh.faces, tgt.mesh.vertices,
+                                                    tgt.mesh.faces, radius=args.radius, sampling=sampling, seed=seed)
+                res["radius"] = args.radius
+                rows.append(dict(base, method="numpy-baseline", **baseline_scores(res, gt_vertex, args.radius)))
+                same.append(same_bases_check(res))
+                for row in rows[-3:]:
+                    print(f"{ds:15s} {a.stem:>9s}->{b.stem:<9s} {sampling:6s} s{seed:<5d} {row['method']:14s} "
+                          f"n={row['n_bases'][0]:3d}/{row['n_bases'][1]:3d} "
+                          f"Diso {row['d_iso_initial']:.3f}->{row['d_iso']:.3f} "
+                          f"Dg {row['d_ground_initial']:.2f}->{row['d_ground']:.2f} "
+                          f"floor {row['d_ground_floor']:.2f} vg* {row['v_ground_max']:.2f} t {row['time']:.2f}s",
+                          flush=True)
     if args.out:
         with open(args.out, "w") as f:
             for row in rows:
                 f.write(json.dumps(row) + "\n")
     print_summary(rows)
+    print(f"\nisojax's kernels on the baseline's own bases gave the baseline's initial and final maps exactly on "
+          f"{sum(same)}/{len(same)} runs")
+    cmd = " ".join(["python benchmarks/eval_pose_pairs.py", *(argv if argv is not None else sys.argv[1:])])
+    print(f"Command: `{cmd}`")
     return 0
 
 
 def print_summary(rows) -> None:
-    print("\nmeans over pairs (units of r); flips: D_ground > 2r (mirror: orientation < 0.5)")
-    print(f"{'sampling':8s} {'method':15s} {'pairs':>5s} {'Diso0':>6s} {'Diso':>6s} {'v_iso*':>6s} {'Dg0':>6s} "
-          f"{'Dg':>6s} {'vg*':>6s} {'floor':>6s} {'Dg(no flip)':>11s} {'flips':>7s} {'mirror':>6s} {'time':>6s}")
+    print("\nmeans over pairs and seeds (units of r), +- one standard error; flips: D_ground > 2r (mirror: also "
+          "orientation < 0.5)")
+    print(f"{'sampling':8s} {'method':15s} {'runs':>5s} {'Diso0':>6s} {'Diso':>12s} {'v_iso*':>6s} {'Dg0':>6s} "
+          f"{'Dg':>11s} {'vg*':>6s} {'floor':>6s} {'Dg(no flip)':>11s} {'flips':>8s} {'mirror':>6s} {'time':>6s}")
     for sampling in dict.fromkeys(r["sampling"] for r in rows):
         for method in dict.fromkeys(r["method"] for r in rows):
             sel = [r for r in rows if r["sampling"] == sampling and r["method"] == method]
@@ -129,13 +157,17 @@ def print_summary(rows) -> None:
             def mean(key, sel=sel):
                 return float(np.mean([r[key] for r in sel]))
 
+            def pm(key, sel=sel):
+                v = np.array([r[key] for r in sel])
+                return f"{v.mean():.3f}+-{v.std(ddof=1) / np.sqrt(len(v)):.3f}"
+
             flips = [r for r in sel if r["d_ground"] > 2.0]
             mirror = [r for r in flips if r.get("orientation", np.nan) < 0.5]
             ok = [r["d_ground"] for r in sel if r["d_ground"] <= 2.0]
-            print(f"{sampling:8s} {method:15s} {len(sel):5d} {mean('d_iso_initial'):6.3f} {mean('d_iso'):6.3f} "
-                  f"{mean('v_iso_max'):6.3f} {mean('d_ground_initial'):6.2f} {mean('d_ground'):6.2f} "
+            print(f"{sampling:8s} {method:15s} {len(sel):5d} {mean('d_iso_initial'):6.3f} {pm('d_iso'):>12s} "
+                  f"{mean('v_iso_max'):6.3f} {mean('d_ground_initial'):6.2f} {pm('d_ground'):>11s} "
                   f"{mean('v_ground_max'):6.2f} {mean('d_ground_floor'):6.2f} "
-                  f"{(np.mean(ok) if ok else float('nan')):11.2f} {len(flips):3d}/{len(sel):<3d} "
+                  f"{(np.mean(ok) if ok else float('nan')):11.2f} {len(flips):3d}/{len(sel):<4d} "
                   f"{(len(mirror) if method != 'numpy-baseline' else '-'):>6} {mean('time'):6.2f}")
 
 
