@@ -21,12 +21,13 @@ from .assignment import combined_cost, hungarian, l2_cost, linear_assignment, pa
 from .config import MatchConfig
 from .cost import isometry_measures
 from .embedding import spectral_embedding
+from .errors import ConfigError
 from .geodesics import MeshGeodesics
 from .greedy import greedy
 from .groundtruth import truth_distances
 from .mesh import load_mesh
 from .metrics import ground_truth_measures, neighbour_triples, orientation_agreement, tangent_directions
-from .sampling import Bases, bases_for_count, sample_bases
+from .sampling import Bases, bases_for_count, bases_from_vertices, sample_bases
 from .signflip import sign_flip_scores, sign_patterns
 
 __all__ = ["MatchResult", "match", "prepare", "bucket_size", "spectral_stage", "refine_stage"]
@@ -162,6 +163,20 @@ def _sample(geo_src, geo_tgt, config: MatchConfig) -> tuple[Bases, Bases]:
     return b_src, b_tgt
 
 
+def _given(geo_src, geo_tgt, bases, config: MatchConfig) -> tuple[Bases, Bases]:
+    out = []
+    for geo, idx in zip((geo_src, geo_tgt), bases, strict=True):
+        idx = np.asarray(idx, dtype=np.int64)
+        lookup = np.full(geo.mesh.n_input_vertices, -1, dtype=np.int64)
+        lookup[geo.mesh.vertex_index] = np.arange(geo.mesh.n_vertices)
+        if idx.size and (idx.min() < 0 or idx.max() >= len(lookup) or (lookup[idx] < 0).any()):
+            raise ConfigError(f"{geo.mesh.name}: a given base vertex is not on the (kept part of the) mesh")
+        out.append(bases_from_vertices(geo, lookup[idx], config.radius))
+    if min(b.n for b in out) <= config.k:
+        raise ConfigError(f"{min(b.n for b in out)} given bases is too few for a {config.k}-dimensional embedding")
+    return out[0], out[1]
+
+
 def _pad(A: np.ndarray, shape: tuple[int, int], dtype) -> np.ndarray:
     out = np.zeros(shape, dtype=dtype)
     out[: A.shape[0], : A.shape[1]] = A
@@ -226,7 +241,7 @@ def refine_stage(D_src, D_tgt, perm0, mask_src, mask_tgt, G=None, *, radius, nei
     return g, iso, gt
 
 
-def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=None) -> MatchResult:
+def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=None, bases=None) -> MatchResult:
     """Correspondence between the base vertices of two nearly isometric shapes (Sahillioglu & Yemez 2010).
 
     Args:
@@ -235,6 +250,8 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
       config: `MatchConfig`; the defaults are the paper's.
       ground_truth: optional: ``"identity"``, a MAP.txt path, ``"SRC.vts,TGT.vts"``, a pair of .vts paths or a
         `VertexMap`, in the input files' vertex order. Adds D_ground, v_ground* and the floor to the result.
+      bases: optional ``(source_vertices, target_vertices)`` to use as base vertices instead of sampling them (in
+        the input files' vertex order); ``config.radius`` still sets the patches and the base neighbours.
 
     Returns:
       `MatchResult`.
@@ -245,7 +262,7 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
     with tm("diameter"):
         _ = geo_src.diameter, geo_tgt.diameter
     with tm("sampling"):
-        b_src, b_tgt = _sample(geo_src, geo_tgt, config)
+        b_src, b_tgt = _sample(geo_src, geo_tgt, config) if bases is None else _given(geo_src, geo_tgt, bases, config)
     with tm("base_geodesics"):
         D_src_np = geo_src.pairwise(b_src.base_idx)
         D_tgt_np = geo_tgt.pairwise(b_tgt.base_idx)

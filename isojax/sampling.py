@@ -15,7 +15,7 @@ import numpy as np
 from .errors import ConfigError
 from .geodesics import MeshGeodesics
 
-__all__ = ["Bases", "sample_bases", "bases_for_count"]
+__all__ = ["Bases", "sample_bases", "bases_for_count", "bases_from_vertices"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -150,3 +150,25 @@ def bases_for_count(
     if best.n < min_bases:
         raise ConfigError(f"{geo.mesh.name}: no radius gives {n_bases} bases (got {best.n}); ask for more bases")
     return best
+
+
+def bases_from_vertices(geo: MeshGeodesics, base_idx, radius: float) -> Bases:
+    """`Bases` at given vertices (e.g. landmarks, or the images of another shape's bases), with patches of radius r.
+
+    Args:
+      geo: the mesh's `MeshGeodesics`.
+      base_idx: ``[n]`` vertex indices of the mesh (loaded indices), distinct.
+      radius: patch radius r (normalised); it sets the patches and the greedy's base neighbours.
+    """
+    base_idx = np.asarray(base_idx, dtype=np.int64).reshape(-1)
+    if base_idx.size and (base_idx.min() < 0 or base_idx.max() >= geo.n_vertices):
+        raise ConfigError(f"{geo.mesh.name}: base vertex {base_idx.max()} is out of range for "
+                          f"{geo.n_vertices} vertices")
+    if len(np.unique(base_idx)) != len(base_idx):
+        raise ConfigError(f"{geo.mesh.name}: the given base vertices repeat; pass each vertex once")
+    r_abs = float(radius) * geo.diameter
+    rows = geo.rows(base_idx)
+    patches = [np.flatnonzero(row <= r_abs) for row in rows]
+    indptr = np.concatenate([[0], np.cumsum([len(p) for p in patches])]).astype(np.int64)
+    indices = np.concatenate(patches).astype(np.int64) if patches else np.zeros(0, np.int64)
+    return Bases(base_idx=base_idx, radius=float(radius), patch_indptr=indptr, patch_indices=indices, rule="given")
