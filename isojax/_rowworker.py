@@ -7,6 +7,7 @@ It reads pickled requests on stdin and writes pickled replies on stdout:
     ("graph", key, indptr, indices, data, n)  -> nothing (the graph is kept under key)
     ("rows", key, sources)                     -> [len(sources), n] float64 rows, or an exception
     ("drop", key)                              -> nothing
+    ("read", path)                             -> (V, F) arrays of a plain triangle mesh file, else None
 """
 
 import pickle
@@ -20,6 +21,10 @@ from scipy.sparse import csgraph
 def main() -> None:
     inp, out = sys.stdin.buffer, sys.stdout.buffer
     graphs = {}
+    try:  # before "ready", so a ready helper answers a file request without a 0.4 s import first
+        import trimesh
+    except ImportError:
+        trimesh = None
     pickle.dump("ready", out, protocol=pickle.HIGHEST_PROTOCOL)
     out.flush()
     while True:
@@ -33,6 +38,16 @@ def main() -> None:
             graphs[key] = scipy.sparse.csr_matrix((data, indices, indptr), shape=(n, n))
         elif kind == "drop":
             graphs.pop(msg[1], None)
+        elif kind == "read":
+            reply = None
+            try:
+                m = trimesh.load(msg[1], process=False, maintain_order=True)
+                if isinstance(m, trimesh.Trimesh) and len(m.faces):
+                    reply = (np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))
+            except Exception:  # the parent loads the file itself and reports the problem
+                reply = None
+            pickle.dump(reply, out, protocol=pickle.HIGHEST_PROTOCOL)
+            out.flush()
         elif kind == "rows":
             _, key, sources = msg
             try:

@@ -6,150 +6,20 @@ computed, so a mesh used in many pairs is never recomputed. Rows are computed fr
 
 from __future__ import annotations
 
-import atexit
 import functools
 import itertools
-import os
-import pickle
-import select
-import subprocess
-import sys
-import threading
 import weakref
 
 import numpy as np
 from scipy.sparse import csgraph
 
+from ._pool import POOL as _POOL
+from ._pool import dijkstra_workers
 from .mesh import Mesh, edge_graph, load_mesh
 
 __all__ = ["MeshGeodesics", "geodesic_distances", "dijkstra_workers"]
 
-_WORKER_SCRIPT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_rowworker.py")
-
-
-def _default_workers() -> int:
-    env = os.environ.get("ISOJAX_DIJKSTRA_WORKERS")
-    if env is not None:
-        return max(0, int(env))
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        cpus = os.cpu_count() or 1
-    return max(0, min(cpus - 1, 3))
-
-
-class _WorkerPool:
-    """Helper processes that compute Dijkstra rows beside the main one (scipy's Dijkstra holds the GIL).
-
-    Started lazily, shared by every `MeshGeodesics`, stopped at exit. A worker is used only once it has reported
-    ready, so nothing ever waits on a starting process; any failure turns the pool off and the rows are computed
-    here instead, so results never depend on it.
-    """
-
-    def __init__(self):
-        self.n = _default_workers()
-        self.procs: list[subprocess.Popen] = []
-        self.ready: list[bool] = []
-        self.graphs: list[set] = []
-        self.lock = threading.Lock()
-        self.broken = False
-
-    def start(self) -> None:
-        with self.lock:
-            if self.procs or self.broken or self.n == 0:
-                return
-            try:
-                for _ in range(self.n):
-                    self.procs.append(subprocess.Popen([sys.executable, "-u", _WORKER_SCRIPT], stdin=subprocess.PIPE,
-                                                       stdout=subprocess.PIPE, stderr=subprocess.DEVNULL))
-                    self.ready.append(False)
-                    self.graphs.append(set())
-            except OSError:
-                self.broken = True
-            atexit.register(self.stop)
-
-    def available(self) -> list[int]:
-        """Workers that are up, polling (without waiting) for the ready signal of those starting."""
-        if self.broken:
-            return []
-        out = []
-        for w, p in enumerate(self.procs):
-            if not self.ready[w]:
-                if p.poll() is not None or not select.select([p.stdout], [], [], 0)[0]:
-                    continue
-                try:
-                    self.ready[w] = pickle.load(p.stdout) == "ready"
-                except Exception:
-                    self.ready[w] = False
-            if self.ready[w]:
-                out.append(w)
-        return out
-
-    def compute(self, key, graph, chunks: list[np.ndarray]) -> list[np.ndarray]:
-        """Rows for each chunk of sources: the first here, the others on workers; ``len(chunks) - 1`` workers."""
-        with self.lock:
-            sent = []
-            try:
-                for w, chunk in zip(self.available(), chunks[1:], strict=False):
-                    p = self.procs[w]
-                    if key not in self.graphs[w]:
-                        pickle.dump(("graph", key, graph.indptr, graph.indices, graph.data, graph.shape[0]), p.stdin,
-                                    protocol=pickle.HIGHEST_PROTOCOL)
-                        self.graphs[w].add(key)
-                    pickle.dump(("rows", key, chunk), p.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-                    p.stdin.flush()
-                    sent.append(w)
-            except Exception:
-                self._break()
-            out = [csgraph.dijkstra(graph, directed=True, indices=chunks[0])]
-            for w, chunk in zip(sent, chunks[1:], strict=False):
-                reply = None
-                if not self.broken:
-                    try:
-                        reply = pickle.load(self.procs[w].stdout)
-                    except Exception:
-                        self._break()
-                if not isinstance(reply, np.ndarray) or reply.shape != (len(chunk), graph.shape[0]):
-                    reply = csgraph.dijkstra(graph, directed=True, indices=chunk)
-                out.append(reply)
-            for chunk in chunks[1 + len(sent) :]:
-                out.append(csgraph.dijkstra(graph, directed=True, indices=chunk))
-            return out
-
-    def forget(self, key) -> None:
-        with self.lock:
-            for w, p in enumerate(self.procs):
-                if key in self.graphs[w] and not self.broken:
-                    try:
-                        pickle.dump(("drop", key), p.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-                        p.stdin.flush()
-                    except Exception:
-                        self._break()
-                self.graphs[w].discard(key)
-
-    def _break(self) -> None:
-        self.broken = True
-        self.stop()
-
-    def stop(self) -> None:
-        for p in self.procs:
-            try:
-                p.stdin.close()
-                p.terminate()
-                p.wait(timeout=1)
-            except Exception:
-                pass
-        self.procs, self.ready, self.graphs = [], [], []
-
-
-_POOL = _WorkerPool()
 _KEYS = itertools.count()
-
-
-def dijkstra_workers() -> int:
-    """How many helper processes `MeshGeodesics.rows` may use (0: none). Set ``ISOJAX_DIJKSTRA_WORKERS`` to change
-    it; the default is the available CPUs minus one, at most 3."""
-    return _POOL.n
 
 
 class MeshGeodesics:
@@ -173,7 +43,6 @@ class MeshGeodesics:
         self._block: tuple[bytes, np.ndarray] | None = None  # the last batch returned by `rows`
         self._key = next(_KEYS)
         weakref.finalize(self, _POOL.forget, self._key)
-        _POOL.start()
 
     @property
     def n_vertices(self) -> int:

@@ -150,6 +150,7 @@ def load_mesh(
     name: str | None = None,
     largest_component: bool = False,
     allow_nonmanifold: bool = False,
+    _arrays: tuple | None = None,
 ) -> Mesh:
     """Read a triangle mesh and check that isojax can match it.
 
@@ -202,7 +203,7 @@ def load_mesh(
         return source if name is None or name == source.name else dataclasses.replace(source, name=name)
     if isinstance(source, (str, os.PathLike)):
         label = name if name is not None else os.fspath(source)
-        V, F = _read_file(Path(source), label)
+        V, F = _read_file(Path(source), label) if _arrays is None else _arrays
     elif isinstance(source, trimesh.Trimesh):
         label = name if name is not None else "<trimesh>"
         V, F = source.vertices, source.faces

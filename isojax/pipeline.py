@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
 import time
 from contextlib import contextmanager
 
@@ -17,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._pool import POOL
 from .assignment import combined_cost, hungarian, l2_cost, linear_assignment, patch_curvature
 from .config import MatchConfig
 from .cost import isometry_measures
@@ -148,8 +150,18 @@ def _as_geodesics(x, config: MatchConfig) -> MeshGeodesics:
 
 
 def prepare(source, target, config: MatchConfig = MatchConfig()):
-    """Load both shapes and build their geodesic solvers (`MeshGeodesics`); reuse them across many `match` calls."""
-    return _as_geodesics(source, config), _as_geodesics(target, config)
+    """Load both shapes and build their geodesic solvers (`MeshGeodesics`); reuse them across many `match` calls.
+
+    When both are files, a helper process parses the target while this one parses the source (trimesh holds the
+    GIL); the checks run here either way, so errors are the same."""
+    if not all(isinstance(x, (str, os.PathLike)) for x in (source, target)):
+        return _as_geodesics(source, config), _as_geodesics(target, config)
+    pending = POOL.read_files([target])
+    geo_src = _as_geodesics(source, config)
+    (arrays,) = pending()
+    mesh = load_mesh(target, largest_component=config.largest_component,
+                     allow_nonmanifold=config.allow_nonmanifold, _arrays=arrays)
+    return geo_src, MeshGeodesics(mesh)
 
 
 def _sample(geo_src, geo_tgt, config: MatchConfig) -> tuple[Bases, Bases]:
@@ -343,6 +355,8 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
     ]
     timings = dict(tm.t)
     timings["total"] = sum(tm.t.values())
+    # Helper processes only pay off from the next call on (they take a moment to start), so start them now.
+    POOL.start()
     return MatchResult(
         source_bases=geo_src.mesh.vertex_index[b_src.base_idx],
         target_bases=geo_tgt.mesh.vertex_index[b_tgt.base_idx],

@@ -214,6 +214,7 @@ def test_rows_split_with_helper_processes_equal_one_scipy_call(blob):
     ref = csgraph.dijkstra(geo.graph, directed=True, indices=sources)
     if G.dijkstra_workers() == 0:
         pytest.skip("no helper processes on this machine (one CPU, or ISOJAX_DIJKSTRA_WORKERS=0)")
+    G._POOL.start()
     deadline = time.perf_counter() + 20
     while not G._POOL.available() and time.perf_counter() < deadline:
         time.sleep(0.05)

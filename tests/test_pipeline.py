@@ -139,3 +139,28 @@ def test_fused_stages_under_vmap_equal_single_calls(demo):
         g1, iso1, _ = refine_stage(Ds[i], Dt[i], perm0[i], ms[i], mt[i], radius=radii[i])
         np.testing.assert_array_equal(np.asarray(g.perm[i]), np.asarray(g1.perm))
         np.testing.assert_allclose(np.asarray(iso.d_iso[i]), np.asarray(iso1.d_iso), rtol=1e-5)
+
+
+def test_files_read_by_a_helper_process_equal_direct_loading(tmp_path, demo):
+    import time
+
+    from isojax._pool import POOL
+
+    if POOL.n == 0:
+        pytest.skip("no helper processes on this machine (one CPU, or ISOJAX_DIJKSTRA_WORKERS=0)")
+    a, b = tmp_path / "a.off", tmp_path / "b.obj"
+    for path, m in ((a, demo[0]), (b, demo[1])):
+        m.to_trimesh().export(path)
+    POOL.start()
+    deadline = time.perf_counter() + 20
+    while not POOL.available() and time.perf_counter() < deadline:
+        time.sleep(0.05)
+    geo_a, geo_b = isojax.prepare(a, b)  # b parsed by the helper
+    direct = isojax.load_mesh(b)
+    np.testing.assert_array_equal(geo_b.mesh.vertices, direct.vertices)
+    np.testing.assert_array_equal(geo_b.mesh.faces, direct.faces)
+    assert geo_b.mesh.name == direct.name
+    bad = tmp_path / "bad.off"
+    bad.write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n")  # truncated: the helper declines, the error comes from here
+    with pytest.raises(isojax.MeshFileError, match="bad.off"):
+        isojax.prepare(a, bad)
