@@ -8,6 +8,7 @@ on a helper that is still starting, and any failure turns the pool off: results 
 from __future__ import annotations
 
 import atexit
+import itertools
 import os
 import pickle
 import select
@@ -49,6 +50,7 @@ class _WorkerPool:
         self.graphs: list[set] = []
         self.lock = threading.Lock()
         self.broken = False
+        self.ids = itertools.count()
 
     def start(self) -> None:
         with self.lock:
@@ -92,19 +94,15 @@ class _WorkerPool:
                         pickle.dump(("graph", key, graph.indptr, graph.indices, graph.data, graph.shape[0]), p.stdin,
                                     protocol=pickle.HIGHEST_PROTOCOL)
                         self.graphs[w].add(key)
-                    pickle.dump(("rows", key, chunk), p.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+                    rid = next(self.ids)
+                    pickle.dump(("rows", rid, key, chunk), p.stdin, protocol=pickle.HIGHEST_PROTOCOL)
                     p.stdin.flush()
-                    sent.append(w)
+                    sent.append((w, rid))
             except Exception:
                 self._break()
             out = [csgraph.dijkstra(graph, directed=True, indices=chunks[0])]
-            for w, chunk in zip(sent, chunks[1:], strict=False):
-                reply = None
-                if not self.broken:
-                    try:
-                        reply = pickle.load(self.procs[w].stdout)
-                    except Exception:
-                        self._break()
+            for (w, rid), chunk in zip(sent, chunks[1:], strict=False):
+                reply = self._reply(w, rid)
                 if not isinstance(reply, np.ndarray) or reply.shape != (len(chunk), graph.shape[0]):
                     reply = csgraph.dijkstra(graph, directed=True, indices=chunk)
                 out.append(reply)
@@ -119,26 +117,34 @@ class _WorkerPool:
             sent = []
             try:
                 for w, path in zip(self.available(), paths, strict=False):
-                    pickle.dump(("read", os.fspath(path)), self.procs[w].stdin, protocol=pickle.HIGHEST_PROTOCOL)
+                    rid = next(self.ids)
+                    pickle.dump(("read", rid, os.fspath(path)), self.procs[w].stdin, protocol=pickle.HIGHEST_PROTOCOL)
                     self.procs[w].stdin.flush()
-                    sent.append(w)
+                    sent.append((w, rid))
             except Exception:
                 self._break()
 
         def results():
-            out = []
             with self.lock:
-                for w in sent:
-                    reply = None
-                    if not self.broken:
-                        try:
-                            reply = pickle.load(self.procs[w].stdout)
-                        except Exception:
-                            self._break()
-                    out.append(reply if isinstance(reply, tuple) else None)
-            return out + [None] * (len(paths) - len(out))
+                out = [self._reply(w, rid) for w, rid in sent]
+                sent.clear()  # a second call reads nothing more
+            return [r if isinstance(r, tuple) else None for r in out] + [None] * (len(paths) - len(out))
 
         return results
+
+    def _reply(self, w: int, rid: int):
+        """The reply to request ``rid`` from worker ``w``, or None (and the pool off) if it is not that."""
+        if self.broken:
+            return None
+        try:
+            got, reply = pickle.load(self.procs[w].stdout)
+        except Exception:
+            self._break()
+            return None
+        if got != rid:
+            self._break()
+            return None
+        return reply
 
     def forget(self, key) -> None:
         with self.lock:

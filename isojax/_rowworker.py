@@ -5,9 +5,11 @@ as ``python _rowworker.py`` so that it imports only NumPy and SciPy (importing t
 It reads pickled requests on stdin and writes pickled replies on stdout:
 
     ("graph", key, indptr, indices, data, n)  -> nothing (the graph is kept under key)
-    ("rows", key, sources)                     -> [len(sources), n] float64 rows, or an exception
+    ("rows", id, key, sources)                 -> (id, [len(sources), n] float64 rows, or an exception)
     ("drop", key)                              -> nothing
-    ("read", path)                             -> (V, F) arrays of a plain triangle mesh file, else None
+    ("read", id, path)                         -> (id, (V, F) arrays of a plain triangle mesh file, or None)
+
+Every reply carries its request's id, so the parent can never take one reply for another.
 """
 
 import pickle
@@ -39,22 +41,23 @@ def main() -> None:
         elif kind == "drop":
             graphs.pop(msg[1], None)
         elif kind == "read":
+            _, rid, path = msg
             reply = None
             try:
-                m = trimesh.load(msg[1], process=False, maintain_order=True)
+                m = trimesh.load(path, process=False, maintain_order=True)
                 if isinstance(m, trimesh.Trimesh) and len(m.faces):
                     reply = (np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64))
             except Exception:  # the parent loads the file itself and reports the problem
                 reply = None
-            pickle.dump(reply, out, protocol=pickle.HIGHEST_PROTOCOL)
+            pickle.dump((rid, reply), out, protocol=pickle.HIGHEST_PROTOCOL)
             out.flush()
         elif kind == "rows":
-            _, key, sources = msg
+            _, rid, key, sources = msg
             try:
                 reply = csgraph.dijkstra(graphs[key], directed=True, indices=np.asarray(sources, dtype=np.int64))
             except Exception as e:  # reported to the parent, which then computes the rows itself
                 reply = e
-            pickle.dump(reply, out, protocol=pickle.HIGHEST_PROTOCOL)
+            pickle.dump((rid, reply), out, protocol=pickle.HIGHEST_PROTOCOL)
             out.flush()
 
 

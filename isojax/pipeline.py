@@ -157,8 +157,10 @@ def prepare(source, target, config: MatchConfig = MatchConfig()):
     if not all(isinstance(x, (str, os.PathLike)) for x in (source, target)):
         return _as_geodesics(source, config), _as_geodesics(target, config)
     pending = POOL.read_files([target])
-    geo_src = _as_geodesics(source, config)
-    (arrays,) = pending()
+    try:
+        geo_src = _as_geodesics(source, config)
+    finally:
+        (arrays,) = pending()  # always collect the helper's reply, even when the source is bad
     mesh = load_mesh(target, largest_component=config.largest_component,
                      allow_nonmanifold=config.allow_nonmanifold, _arrays=arrays)
     return geo_src, MeshGeodesics(mesh)
