@@ -110,58 +110,78 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
 
 
-class Frames(NamedTuple):
-    """Local frames of a shape's bases, for orientation checks (see `tangent_directions`).
+class Frames:
+    """Local frames of a shape's bases, for orientation checks; directions are computed only for the pairs asked.
+
+    The direction at base a toward base b is where the shortest path from b enters a small geodesic ball around a
+    (radius ``ball * r``, and at least a's 1-ring): the ball vertex nearest to b, minus a, projected on a's tangent
+    plane. It follows the surface, so it is meaningful however far b is and however the shape is posed.
 
     Attributes:
-      U: ``[n, n, 3]`` unit tangent direction at base a toward base b (zero where undefined, e.g. a == b).
       N: ``[n, 3]`` unit surface normals at the bases.
     """
 
-    U: np.ndarray
-    N: np.ndarray
+    def __init__(self, geo, base_idx, radius: float, ball: float = 0.3):
+        self._V = geo.mesh.vertices
+        self._base = np.asarray(base_idx, dtype=np.int64)
+        self.N = vertex_normals(self._V, geo.mesh.faces)[self._base]
+        self._rows = geo.rows(self._base)  # [n, nv], the cached block: no copy
+        g = geo.graph
+        # Longest edge at each vertex (every vertex has an edge: validated meshes have no unreferenced vertices).
+        ring = np.maximum.reduceat(g.data, g.indptr[:-1])[self._base]
+        self._thr = np.maximum(ball * radius * geo.diameter, ring * (1.0 + 1e-9))
+        n = len(self._base)
+        self._entry = np.full((n, n), -1, dtype=np.int64)  # memo: where b's path enters a's ball
+
+    def entry(self, a, b) -> np.ndarray:
+        """``[t]`` vertex where the path from base ``b[t]`` enters base ``a[t]``'s ball (computed once per pair)."""
+        a, b = np.asarray(a, dtype=np.int64), np.asarray(b, dtype=np.int64)
+        todo = self._entry[a, b] < 0
+        if todo.any():
+            pa, pb = a[todo], b[todo]
+            order = np.argsort(pa, kind="stable")
+            pa, pb = pa[order], pb[order]
+            cuts = np.flatnonzero(np.diff(pa)) + 1
+            for ga, gb in zip(np.split(pa, cuts), np.split(pb, cuts), strict=True):
+                ua = int(ga[0])
+                ball = np.flatnonzero(self._rows[ua] <= self._thr[ua])
+                self._entry[ua, gb] = ball[np.argmin(self._rows[np.ix_(gb, ball)], axis=1)]
+        return self._entry[a, b]
+
+    def directions(self, a, b) -> np.ndarray:
+        """``[t, 3]`` unit tangent directions at bases ``a`` toward bases ``b`` (zero where a == b)."""
+        a = np.asarray(a, dtype=np.int64)
+        e = self.entry(a, b)
+        u = self._V[e] - self._V[self._base[a]]
+        u -= np.einsum("tx,tx->t", u, self.N[a])[:, None] * self.N[a]
+        u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300)
+        return u * (e != self._base[a])[:, None]
+
+    @property
+    def U(self) -> np.ndarray:
+        """``[n, n, 3]`` every direction (for small n: inspection and tests)."""
+        n = len(self._base)
+        a, b = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        return self.directions(a.ravel(), b.ravel()).reshape(n, n, 3)
 
 
 def tangent_directions(geo, base_idx, radius: float, ball: float = 0.3) -> Frames:
-    """Unit tangent directions at each base toward every other base, and the unit normals at the bases.
-
-    The direction at base a toward base b is where the shortest path from b enters a small geodesic ball around a
-    (radius ``ball * radius``, and at least a's 1-ring): the ball vertex nearest to b, minus a, projected on a's
-    tangent plane. It follows the surface, so it is meaningful however far b is and however the shape is posed.
+    """The `Frames` of a shape's bases (directions are computed lazily, for the pairs an orientation check needs).
 
     Args:
       geo: the mesh's `MeshGeodesics` (its cached rows from the bases are used).
       base_idx: ``[n]`` base vertices.
       radius: patch radius r, normalised.
       ball: ball radius as a fraction of r.
-
-    Returns:
-      `Frames` ``(U [n, n, 3], N [n, 3])``.
     """
-    V = geo.mesh.vertices
-    base_idx = np.asarray(base_idx, dtype=np.int64)
-    N = vertex_normals(V, geo.mesh.faces)[base_idx]
-    rows = geo.rows(base_idx)  # [n, nv], cached
-    g = geo.graph
-    n = len(base_idx)
-    entry = np.empty((n, n), dtype=np.int64)
-    for a, va in enumerate(base_idx):
-        ring = g.data[g.indptr[va] : g.indptr[va + 1]].max()
-        # rows[a] is the full row from base a, so its ball is a threshold, no new Dijkstra.
-        idx = np.flatnonzero(rows[a] <= max(ball * radius * geo.diameter, ring * (1.0 + 1e-9)))
-        entry[a] = idx[np.argmin(rows[:, idx], axis=1)]  # where each base's path enters a's ball
-    U = V[entry] - V[base_idx][:, None, :]
-    U -= np.einsum("abx,ax->ab", U, N)[:, :, None] * N[:, None, :]
-    U /= np.maximum(np.linalg.norm(U, axis=2, keepdims=True), 1e-300)
-    U *= (entry != base_idx[:, None])[:, :, None]
-    return Frames(U, N)
+    return Frames(geo, base_idx, radius, ball)
 
 
 def orientation_signs(frames: Frames, a, b, c, min_sin: float = 0.2) -> np.ndarray:
     """Sign of the turn from direction (a -> b) to (a -> c) about a's normal, for index arrays ``a, b, c``; 0 where
     the two directions are too close in angle (|sin| < ``min_sin``) for the sign to be trusted."""
-    U, N = frames
-    s = np.einsum("tx,tx->t", np.cross(U[a, b], U[a, c]), N[a])
+    a = np.asarray(a, dtype=np.int64)
+    s = np.einsum("tx,tx->t", np.cross(frames.directions(a, b), frames.directions(a, c)), frames.N[a])
     return np.where(np.abs(s) >= min_sin, np.sign(s), 0.0)
 
 

@@ -162,7 +162,7 @@ def test_tangent_directions_are_unit_tangent_vectors(blob_setup):
 
 def test_tangent_directions_are_defined_on_a_coarse_mesh(blob, geo_blob):
     b = sample_bases(geo_blob, 0.12, rule="fps", seed=0)
-    U, _ = tangent_directions(geo_blob, b.base_idx, 0.12)
+    U = tangent_directions(geo_blob, b.base_idx, 0.12).U
     defined = np.linalg.norm(U, axis=2) > 0
     assert defined[~np.eye(b.n, dtype=bool)].mean() > 0.9
 
