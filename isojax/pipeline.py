@@ -197,7 +197,15 @@ def _pad(A: np.ndarray, shape: tuple[int, int], dtype) -> np.ndarray:
     return out
 
 
-@functools.partial(jax.jit, static_argnames=("k", "n_cands", "chunk"))
+_SPECTRAL_STATIC = ("k", "n_cands", "chunk")
+_REFINE_STATIC = ("mode", "moves", "max_sweeps", "max_neighbors", "max_ties")
+# Up to this padded size the kernels run in milliseconds whatever XLA's optimisation level, while compiling them
+# without LLVM's optimisations saves ~0.3-0.4 s of a cold start; from there on the optimised code pays.
+_QUICK_COMPILE_SIZE = 128
+_QUICK = {"xla_backend_optimization_level": 0}
+
+
+@functools.partial(jax.jit, static_argnames=_SPECTRAL_STATIC)
 def spectral_stage(D_src, D_tgt, mask_src, mask_tgt, kappa=None, weights=(0.5, 0.5), *, sigma=1.0, k=6, n_cands=1,
                    chunk=8):
     """Stages 4-6 before the Hungarian, fused in one jitted call: both embeddings, all 2^K sign scores, and the
@@ -225,7 +233,7 @@ def spectral_stage(D_src, D_tgt, mask_src, mask_tgt, kappa=None, weights=(0.5, 0
     return cands, scores, C, emb.eigvals
 
 
-@functools.partial(jax.jit, static_argnames=("mode", "moves", "max_sweeps", "max_neighbors", "max_ties"))
+@functools.partial(jax.jit, static_argnames=_REFINE_STATIC)
 def refine_stage(D_src, D_tgt, perm0, mask_src, mask_tgt, G=None, *, radius, neighbor_factor=2.0, tol=1e-7,
                  mode="sequential", moves="paper", max_sweeps=20, max_neighbors=24, max_ties=8):
     """Stage 7 and the measures, fused in one jitted call, for a batch of initial maps.
@@ -253,6 +261,10 @@ def refine_stage(D_src, D_tgt, perm0, mask_src, mask_tgt, G=None, *, radius, nei
     if G is not None:
         gt = jax.vmap(ground_truth_measures, in_axes=(None, 0, None, None))(G, both, mask_src, mask_tgt)
     return g, iso, gt
+
+
+_spectral_quick = jax.jit(spectral_stage.__wrapped__, static_argnames=_SPECTRAL_STATIC, compiler_options=_QUICK)
+_refine_quick = jax.jit(refine_stage.__wrapped__, static_argnames=_REFINE_STATIC, compiler_options=_QUICK)
 
 
 def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=None, bases=None) -> MatchResult:
@@ -294,7 +306,8 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
             k_src = patch_curvature(geo_src.mesh, b_src, geo_src.diameter)
             k_tgt = patch_curvature(geo_tgt.mesh, b_tgt, geo_tgt.diameter)
             kappa = _pad(np.abs(k_src[:, None] - k_tgt[None, :]), (P, P), dtype)
-        cands, scores, C, _ = spectral_stage(D_src, D_tgt, mask_src, mask_tgt, kappa,
+        quick = P <= _QUICK_COMPILE_SIZE
+        cands, scores, C, _ = (_spectral_quick if quick else spectral_stage)(D_src, D_tgt, mask_src, mask_tgt, kappa,
                                              tuple(map(float, config.curvature_weights)), sigma=config.sigma,
                                              k=config.k, n_cands=M, chunk=config.sign_chunk)
         cands, scores, C = np.asarray(cands), np.asarray(scores), np.asarray(C)
@@ -309,7 +322,7 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
             G, reach, gt_description = truth_distances(ground_truth, geo_src, geo_tgt, b_src.base_idx,
                                                        b_tgt.base_idx)
     with tm("greedy"):
-        g, iso, gtm = refine_stage(D_src, D_tgt, perm0, mask_src, mask_tgt,
+        g, iso, gtm = (_refine_quick if quick else refine_stage)(D_src, D_tgt, perm0, mask_src, mask_tgt,
                                    None if G is None else _pad(G, (P, P), dtype), radius=r,
                                    neighbor_factor=config.neighbor_factor, tol=config.tol, mode=config.greedy,
                                    moves=config.moves, max_sweeps=config.max_sweeps,
