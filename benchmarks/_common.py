@@ -214,6 +214,10 @@ def isojax_warm(src, tgt, config, *, repeats: int = 3, prepared: bool = True) ->
     t = now()
     res = isojax.match(gs, gt, config)
     first = now() - t
+    # Warm-up also means the Dijkstra helper processes are up (they start after the first match).
+    from isojax.geodesics import start_helpers
+
+    start_helpers(wait=20.0)
     compiles_first = cc.take()
     del gs, gt
     e2e, prep, timings = [], [], []

@@ -19,7 +19,7 @@ import threading
 import numpy as np
 from scipy.sparse import csgraph
 
-__all__ = ["POOL", "dijkstra_workers"]
+__all__ = ["POOL", "dijkstra_workers", "start_helpers"]
 
 _WORKER_SCRIPT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "_rowworker.py")
 
@@ -82,6 +82,16 @@ class _WorkerPool:
             if self.ready[w]:
                 out.append(w)
         return out
+
+    def wait_ready(self, timeout: float = 10.0) -> int:
+        """Start the helpers if needed and wait (at most ``timeout`` s) until they are all up; returns how many are."""
+        import time
+
+        self.start()
+        deadline = time.perf_counter() + timeout
+        while len(self.available()) < len(self.procs) and not self.broken and time.perf_counter() < deadline:
+            time.sleep(0.02)
+        return len(self.available())
 
     def compute(self, key, graph, chunks: list[np.ndarray]) -> list[np.ndarray]:
         """Rows for each chunk of sources: the first here, the others on workers; ``len(chunks) - 1`` workers."""
@@ -181,3 +191,9 @@ def dijkstra_workers() -> int:
     return POOL.n
 
 
+
+
+def start_helpers(wait: float = 0.0) -> int:
+    """Start the helper processes now (they start by themselves after the first `isojax.match`) and wait up to
+    ``wait`` seconds for them to be up; returns how many are up. Benchmarks call it as part of the warm-up."""
+    return POOL.wait_ready(wait) if wait > 0 else (POOL.start() or len(POOL.available()))

@@ -14,10 +14,10 @@ import numpy as np
 from scipy.sparse import csgraph
 
 from ._pool import POOL as _POOL
-from ._pool import dijkstra_workers
+from ._pool import dijkstra_workers, start_helpers
 from .mesh import Mesh, edge_graph, load_mesh
 
-__all__ = ["MeshGeodesics", "geodesic_distances", "dijkstra_workers"]
+__all__ = ["MeshGeodesics", "geodesic_distances", "dijkstra_workers", "start_helpers"]
 
 _KEYS = itertools.count()
 
