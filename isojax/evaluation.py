@@ -329,7 +329,8 @@ def summary_markdown(rows: list[dict], title: str = "") -> str:
              "distance from each source base's true image to the nearest target base (the best any base map can "
              "reach). Confused: D_ground > 2r (whole-body confusion); mirror: of those, orientation < 0.5; flipped "
              "(with a symmetric ground truth): closer to the symmetric map than to the true one; symmetric-aware "
-             "D_ground: the lower of the direct and the symmetric whole-map errors.", ""]
+             "D_ground: the lower of the direct and the symmetric whole-map errors, averaged over the pairs that have "
+             "a symmetric ground truth only.", ""]
     header = ("| dataset | method | pairs | initial D_ground, v_ground* | initial D_iso, v_iso* | D_ground, v_ground* "
               "| D_iso, v_iso* | floor | sym-aware D_ground | confused (mirror) | flipped | s/pair |")
     lines += [header, "|" + "---|" * (header.count("|") - 1)]

@@ -13,6 +13,7 @@ import functools
 import os
 import time
 from contextlib import contextmanager
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -287,113 +288,165 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
         geo_src, geo_tgt = prepare(source, target, config)
     with tm("diameter"):
         _ = geo_src.diameter, geo_tgt.diameter
-    with tm("sampling"):
+    with tm("sampling"):  # Sec. 3
         b_src, b_tgt = _sample(geo_src, geo_tgt, config) if bases is None else _given(geo_src, geo_tgt, bases, config)
     with tm("base_geodesics"):
-        D_src_np = geo_src.pairwise(b_src.base_idx)
-        D_tgt_np = geo_tgt.pairwise(b_tgt.base_idx)
-    n, m = b_src.n, b_tgt.n
-    r = b_src.radius
-    P = bucket_size(max(n, m))
-    dtype = jax.dtypes.canonicalize_dtype(np.float64)  # float32 unless the user enabled x64: the one cast
-    D_src, D_tgt = _pad(D_src_np, (P, P), dtype), _pad(D_tgt_np, (P, P), dtype)
-    mask_src, mask_tgt = np.arange(P) < n, np.arange(P) < m
-    M = 1 if config.flips == "paper" else min(config.flip_candidates, 2**config.k)
-
-    with tm("spectral"):
-        kappa = None
-        if config.cost == "l2+curvature":
-            k_src = patch_curvature(geo_src.mesh, b_src, geo_src.diameter)
-            k_tgt = patch_curvature(geo_tgt.mesh, b_tgt, geo_tgt.diameter)
-            kappa = _pad(np.abs(k_src[:, None] - k_tgt[None, :]), (P, P), dtype)
-        quick = P <= _QUICK_COMPILE_SIZE
-        cands, scores, C, _ = (_spectral_quick if quick else spectral_stage)(D_src, D_tgt, mask_src, mask_tgt, kappa,
-                                             tuple(map(float, config.curvature_weights)), sigma=config.sigma,
-                                             k=config.k, n_cands=M, chunk=config.sign_chunk)
-        cands, scores, C = np.asarray(cands), np.asarray(scores), np.asarray(C)
-    with tm("assignment"):
-        if config.assignment == "scipy":
-            perm0 = np.stack([linear_assignment(c, mask_src, mask_tgt) for c in C]).astype(np.int32)
-        else:
-            perm0 = np.asarray(jax.vmap(hungarian, in_axes=(0, None, None))(C, mask_src, mask_tgt))
-    G = None
+        D_src, D_tgt = geo_src.pairwise(b_src.base_idx), geo_tgt.pairwise(b_tgt.base_idx)
+    x = _Padded.of(D_src, D_tgt)  # the NumPy/JAX boundary: padded to a bucket, cast once
+    with tm("spectral"):  # Sec. 4: embeddings, 2^K sign flips, matching costs
+        cands, scores, C = _spectral(x, geo_src, geo_tgt, b_src, b_tgt, config)
+    with tm("assignment"):  # Sec. 5.1
+        perm0 = _assign(C, x, config)
+    truth = None
     if ground_truth is not None:
         with tm("ground_truth"):
-            G, reach, gt_description = truth_distances(ground_truth, geo_src, geo_tgt, b_src.base_idx,
-                                                       b_tgt.base_idx)
-    with tm("greedy"):
-        g, iso, gtm = (_refine_quick if quick else refine_stage)(D_src, D_tgt, perm0, mask_src, mask_tgt,
-                                   None if G is None else _pad(G, (P, P), dtype), radius=r,
-                                   neighbor_factor=config.neighbor_factor, tol=config.tol, mode=config.greedy,
-                                   moves=config.moves, max_sweeps=config.max_sweeps,
-                                   max_neighbors=config.max_neighbors, max_ties=config.max_ties)
-        iso, gtm = jax.tree_util.tree_map(np.asarray, (iso, gtm))
-        if g is None:
-            trace = np.repeat(iso.d_iso[:M, None], config.max_sweeps + 1, axis=1)
-            n_sweeps, converged = np.zeros(M, int), np.ones(M, bool)
-            perm = perm0
-        else:
-            trace, n_sweeps, converged, perm = (np.asarray(x) for x in (g.d_iso_trace, g.n_sweeps, g.converged,
-                                                                         g.perm))
-    perm0_all, perm_all = perm0[:, :n].astype(np.int64), perm[:, :n].astype(np.int64)
-    d0_all, d_all = iso.d_iso[:M], iso.d_iso[M:]
-    with tm("orientation"):
-        cut = config.neighbor_factor * r
-        fr_src = tangent_directions(geo_src, b_src.base_idx, r)
-        fr_tgt = tangent_directions(geo_tgt, b_tgt.base_idx, r)
-        tri = neighbour_triples(D_src_np, cut)
-        orient0_all, orient_all = (np.array([orientation_agreement(fr_src, fr_tgt, p, D_src_np, cut, tri) for p in ps])
-                                   for ps in (perm0_all, perm_all))
-        # Candidates are in increasing L: keep the paper's choice unless its map reverses orientation (a mirror
-        # flip), else the next one that keeps it. Choosing by D_iso instead would trade mirror flips for
-        # orientation-keeping "rotation" flips, which D_iso cannot tell from the truth at this scale.
-        keeps = np.flatnonzero(np.nan_to_num(orient_all, nan=1.0) >= 0.5)
-        c = int(keeps[0]) if len(keeps) else 0
-    perm0_np, perm_np = perm0_all[c], perm_all[c]
-    gt_out = None
-    if G is not None:
-        gt_out = {
-            "ground_truth": gt_description,
-            "gt_extension_max": float(reach.max()) / r,
-            "d_ground_initial": float(gtm.d_ground[c]) / r,
-            "v_ground_max_initial": float(gtm.v_ground_max[c]) / r,
-            "d_ground": float(gtm.d_ground[M + c]) / r,
-            "v_ground_max": float(gtm.v_ground_max[M + c]) / r,
-            "d_ground_floor": float(gtm.floor[M + c]) / r,
-            "n_scored": int(gtm.n_scored[M + c]),
-        }
-    candidates = [
-        dict(pattern=int(cands[i]), signs=sign_patterns(config.k)[cands[i]].astype(int).tolist(),
-             score=float(scores[cands[i]]), d_iso_initial=float(d0_all[i]) / r, d_iso=float(d_all[i]) / r,
-             orientation_initial=float(orient0_all[i]), orientation=float(orient_all[i]))
-        for i in range(M)
-    ]
-    timings = dict(tm.t)
-    timings["total"] = sum(tm.t.values())
+            truth = truth_distances(ground_truth, geo_src, geo_tgt, b_src.base_idx, b_tgt.base_idx)
+    with tm("greedy"):  # Sec. 5.2, and Eq. 1-4 of every candidate map
+        ref = _refine(x, perm0, None if truth is None else truth[0], b_src.radius, config)
+    with tm("orientation"):  # flip check, and the choice among sign-pattern candidates
+        orient0, orient, c = _orientation(geo_src, geo_tgt, b_src, b_tgt, ref, D_src, config)
+    timings = dict(tm.t, total=sum(tm.t.values()))
     # Helper processes only pay off from the next call on (they take a moment to start), so start them now.
     POOL.start()
+    return _result(geo_src, geo_tgt, b_src, b_tgt, D_src, D_tgt, cands, scores, ref, orient0, orient, c, truth,
+                   timings, config)
+
+
+class _Padded(NamedTuple):
+    """Both base distance matrices padded to one bucket size, in JAX's default float, with their masks."""
+
+    D_src: np.ndarray
+    D_tgt: np.ndarray
+    mask_src: np.ndarray
+    mask_tgt: np.ndarray
+    n: int
+    m: int
+
+    @classmethod
+    def of(cls, D_src, D_tgt):
+        n, m = len(D_src), len(D_tgt)
+        P = bucket_size(max(n, m))
+        dtype = jax.dtypes.canonicalize_dtype(np.float64)  # float32 unless the user enabled x64
+        return cls(_pad(D_src, (P, P), dtype), _pad(D_tgt, (P, P), dtype), np.arange(P) < n, np.arange(P) < m, n, m)
+
+    @property
+    def quick(self) -> bool:
+        return len(self.mask_src) <= _QUICK_COMPILE_SIZE
+
+    def pad(self, A):
+        return _pad(A, self.D_src.shape, self.D_src.dtype)
+
+
+def _spectral(x: _Padded, geo_src, geo_tgt, b_src, b_tgt, config):
+    kappa = None
+    if config.cost == "l2+curvature":
+        k_src = patch_curvature(geo_src.mesh, b_src, geo_src.diameter)
+        k_tgt = patch_curvature(geo_tgt.mesh, b_tgt, geo_tgt.diameter)
+        kappa = x.pad(np.abs(k_src[:, None] - k_tgt[None, :]))
+    n_cands = 1 if config.flips == "paper" else min(config.flip_candidates, 2**config.k)
+    stage = _spectral_quick if x.quick else spectral_stage
+    cands, scores, C, _ = stage(x.D_src, x.D_tgt, x.mask_src, x.mask_tgt, kappa,
+                                tuple(map(float, config.curvature_weights)), sigma=config.sigma, k=config.k,
+                                n_cands=n_cands, chunk=config.sign_chunk)
+    return np.asarray(cands), np.asarray(scores), np.asarray(C)
+
+
+def _assign(C, x: _Padded, config) -> np.ndarray:
+    if config.assignment == "scipy":
+        return np.stack([linear_assignment(c, x.mask_src, x.mask_tgt) for c in C]).astype(np.int32)
+    return np.asarray(jax.vmap(hungarian, in_axes=(0, None, None))(C, x.mask_src, x.mask_tgt))
+
+
+class _Refined(NamedTuple):
+    """Greedy results and measures of the c sign-pattern candidates (index i: candidate i)."""
+
+    perm0: np.ndarray  # [c, n]
+    perm: np.ndarray  # [c, n]
+    trace: np.ndarray  # [c, max_sweeps + 1]
+    n_sweeps: np.ndarray
+    converged: np.ndarray
+    iso: object  # IsometryMeasures of [perm0; perm], 2c entries
+    gt: object  # GroundTruthMeasures of the same, or None
+
+
+def _refine(x: _Padded, perm0, G, radius, config) -> _Refined:
+    stage = _refine_quick if x.quick else refine_stage
+    g, iso, gtm = stage(x.D_src, x.D_tgt, perm0, x.mask_src, x.mask_tgt, None if G is None else x.pad(G),
+                        radius=radius, neighbor_factor=config.neighbor_factor, tol=config.tol, mode=config.greedy,
+                        moves=config.moves, max_sweeps=config.max_sweeps, max_neighbors=config.max_neighbors,
+                        max_ties=config.max_ties)
+    iso, gtm = jax.tree_util.tree_map(np.asarray, (iso, gtm))
+    c = len(perm0)
+    if g is None:  # greedy="off"
+        trace, n_sweeps, converged, perm = np.repeat(iso.d_iso[:c, None], config.max_sweeps + 1, axis=1), \
+            np.zeros(c, int), np.ones(c, bool), perm0
+    else:
+        trace, n_sweeps, converged, perm = (np.asarray(v) for v in (g.d_iso_trace, g.n_sweeps, g.converged, g.perm))
+    return _Refined(perm0[:, : x.n].astype(np.int64), perm[:, : x.n].astype(np.int64), trace, n_sweeps, converged,
+                    iso, gtm)
+
+
+def _orientation(geo_src, geo_tgt, b_src, b_tgt, ref: _Refined, D_src, config):
+    r = b_src.radius
+    cut = config.neighbor_factor * r
+    fr_src, fr_tgt = tangent_directions(geo_src, b_src.base_idx, r), tangent_directions(geo_tgt, b_tgt.base_idx, r)
+    tri = neighbour_triples(D_src, cut)
+    orient0, orient = (np.array([orientation_agreement(fr_src, fr_tgt, p, D_src, cut, tri) for p in ps])
+                       for ps in (ref.perm0, ref.perm))
+    # Candidates are in increasing L: keep the paper's choice unless its map reverses orientation (a mirror flip),
+    # else the next one that keeps it. Choosing by D_iso instead would trade mirror flips for orientation-keeping
+    # "rotation" flips, which D_iso cannot tell from the truth at this scale.
+    keeps = np.flatnonzero(np.nan_to_num(orient, nan=1.0) >= 0.5)
+    return orient0, orient, int(keeps[0]) if len(keeps) else 0
+
+
+def _result(geo_src, geo_tgt, b_src, b_tgt, D_src, D_tgt, cands, scores, ref: _Refined, orient0, orient, c, truth,
+            timings, config) -> MatchResult:
+    r, M = b_src.radius, len(cands)
+    d0, d = ref.iso.d_iso[:M] / r, ref.iso.d_iso[M:] / r
+    gt_out = None
+    if truth is not None:
+        G, reach, description = truth
+        g = ref.gt
+        gt_out = {
+            "ground_truth": description,
+            "gt_extension_max": float(reach.max()) / r,
+            "d_ground_initial": float(g.d_ground[c]) / r,
+            "v_ground_max_initial": float(g.v_ground_max[c]) / r,
+            "d_ground": float(g.d_ground[M + c]) / r,
+            "v_ground_max": float(g.v_ground_max[M + c]) / r,
+            "d_ground_floor": float(g.floor[M + c]) / r,
+            "n_scored": int(g.n_scored[M + c]),
+        }
+    patterns = sign_patterns(config.k)
+    candidates = [
+        dict(pattern=int(cands[i]), signs=patterns[cands[i]].astype(int).tolist(), score=float(scores[cands[i]]),
+             d_iso_initial=float(d0[i]), d_iso=float(d[i]), orientation_initial=float(orient0[i]),
+             orientation=float(orient[i]))
+        for i in range(M)
+    ]
     return MatchResult(
         source_bases=geo_src.mesh.vertex_index[b_src.base_idx],
         target_bases=geo_tgt.mesh.vertex_index[b_tgt.base_idx],
-        perm=perm_np,
-        perm_initial=perm0_np,
+        perm=ref.perm[c],
+        perm_initial=ref.perm0[c],
         radius=r,
-        d_iso_initial=float(d0_all[c]) / r,
-        d_iso=float(d_all[c]) / r,
-        v_iso_max_initial=float(iso.v_iso_max[c]) / r,
-        v_iso_max=float(iso.v_iso_max[M + c]) / r,
-        d_iso_trace=np.asarray(trace[c], dtype=np.float64) / r,
-        n_sweeps=int(n_sweeps[c]),
-        converged=bool(converged[c]),
-        signs=sign_patterns(config.k)[cands[c]],
+        d_iso_initial=float(d0[c]),
+        d_iso=float(d[c]),
+        v_iso_max_initial=float(ref.iso.v_iso_max[c]) / r,
+        v_iso_max=float(ref.iso.v_iso_max[M + c]) / r,
+        d_iso_trace=np.asarray(ref.trace[c], dtype=np.float64) / r,
+        n_sweeps=int(ref.n_sweeps[c]),
+        converged=bool(ref.converged[c]),
+        signs=patterns[cands[c]],
         sign_scores=scores,
-        orientation_initial=float(orient0_all[c]),
-        orientation=float(orient_all[c]),
+        orientation_initial=float(orient0[c]),
+        orientation=float(orient[c]),
         candidates=candidates,
         ground_truth=gt_out,
         timings=timings,
-        D_src=D_src_np,
-        D_tgt=D_tgt_np,
-        gt_distances=G,
+        D_src=D_src,
+        D_tgt=D_tgt,
+        gt_distances=None if truth is None else truth[0],
         config=config,
     )
