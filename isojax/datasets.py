@@ -16,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import ConfigError, GroundTruthError
-from .groundtruth import VertexMap, identity_map, load_vts_pair
+from .groundtruth import VertexMap, load_vts_pair
 
 __all__ = ["Pair", "Dataset", "open_dataset", "MESH_SUFFIXES"]
 
@@ -164,7 +164,3 @@ def open_dataset(path) -> Dataset:
         raise ConfigError(f"{root}: no meshes ({', '.join(MESH_SUFFIXES)}) found")
     return Dataset(root, layout, groups, corres, listed)
 
-
-def identity_for(pair: Pair, n_vertices: int) -> VertexMap:
-    """The pair's ground truth as a `VertexMap` (resolving ``"identity"``)."""
-    return identity_map(n_vertices) if isinstance(pair.ground_truth, str) else pair.ground_truth
