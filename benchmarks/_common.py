@@ -214,10 +214,6 @@ def isojax_warm(src, tgt, config, *, repeats: int = 3, prepared: bool = True) ->
     t = now()
     res = isojax.match(gs, gt, config)
     first = now() - t
-    # Warm-up also means the Dijkstra helper processes are up (they start after the first match).
-    from isojax.geodesics import start_helpers
-
-    start_helpers(wait=20.0)
     compiles_first = cc.take()
     del gs, gt
     e2e, prep, timings = [], [], []
@@ -243,10 +239,10 @@ def isojax_warm(src, tgt, config, *, repeats: int = 3, prepared: bool = True) ->
         stage_sum=median([stage_sum(tm) for tm in timings]),
         prepared=median(prep) if prep else None,
         first=first,
-        n=len(res.source_bases),
-        m=len(res.target_bases),
+        n=len(res.base_idx_src),
+        m=len(res.base_idx_tgt),
         radius=res.radius,
-        d_iso=res.d_iso,
+        d_iso=res.d_iso / res.radius,
         compiles_first=compiles_first,
         compiles_warm=compiles_warm,
         runs=len(e2e),
@@ -351,7 +347,7 @@ try:
     t0 = time.perf_counter()
     res = isojax.match(args["src"], args["tgt"], cfg)
     out["match_s"] = time.perf_counter() - t0
-    out.update(timings=res.timings, n=len(res.source_bases), m=len(res.target_bases), radius=res.radius,
+    out.update(timings=res.timings, n=len(res.base_idx_src), m=len(res.base_idx_tgt), radius=res.radius,
                d_iso=res.d_iso)
 except BaseException as e:
     out["error"] = f"{type(e).__name__}: {str(e)[:200]}"

@@ -22,11 +22,12 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import baseline_numpy  # noqa: E402
-import jax  # noqa: E402
 
 import isojax  # noqa: E402
-from isojax.pipeline import _pad, bucket_size, refine_stage, spectral_stage  # noqa: E402
-from isojax.protocol import shuffle_and_move  # noqa: E402
+from isojax.assignment import linear_assignment  # noqa: E402
+from isojax.batch import pad_pair, refine_stage, spectral_stage  # noqa: E402
+from isojax.eval.groundtruth import identity_map  # noqa: E402
+from isojax.eval.protocol import shuffle_and_move  # noqa: E402
 
 DATA = Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 
@@ -69,15 +70,12 @@ def baseline_scores(res, gt_tgt, radius):
 
 def same_bases_check(res) -> bool:
     """isojax's kernels on the baseline's own base distances: the same initial map and the same greedy result?"""
-    Ds, Dt = res["D_src"], res["D_tgt"]
-    n, m = len(Ds), len(Dt)
-    P = bucket_size(max(n, m))
-    dt = jax.dtypes.canonicalize_dtype(np.float64)
-    Dsp, Dtp = _pad(Ds, (P, P), dt), _pad(Dt, (P, P), dt)
-    ms, mt = np.arange(P) < n, np.arange(P) < m
-    _, _, C, _ = spectral_stage(Dsp, Dtp, ms, mt)
-    p0 = isojax.linear_assignment(np.asarray(C[0]), ms, mt)
-    g, _, _ = refine_stage(Dsp, Dtp, p0[None].astype(np.int32), ms, mt, radius=res["radius"])
+    x = pad_pair(res["D_src"], res["D_tgt"])
+    spec = spectral_stage(x.D_src, x.D_tgt, x.mask_src, x.mask_tgt)
+    p0 = linear_assignment(np.asarray(spec.cost[0]), x.mask_src, x.mask_tgt)
+    g = refine_stage(x.D_src, x.D_tgt, p0[None].astype(np.int32), x.mask_src, x.mask_tgt,
+                     neighbor_cutoff=2.0 * res["radius"])
+    n = x.n
     return bool(np.array_equal(p0[:n], res["perm0"]) and np.array_equal(np.asarray(g.perm[0])[:n], res["perm"]))
 
 
@@ -99,7 +97,7 @@ def main(argv=None) -> int:
         src = isojax.MeshGeodesics(isojax.load_mesh(a))
         moved = shuffle_and_move(b, seed=1000 + k)
         tgt = isojax.MeshGeodesics(moved.mesh)
-        gt = moved.carry(isojax.identity_map(src.n_vertices))
+        gt = moved.carry(identity_map(src.n_vertices))
         gt_vertex = np.empty(src.n_vertices, dtype=np.int64)
         gt_vertex[gt.src] = gt.tgt
         for s in args.seeds:
@@ -112,13 +110,12 @@ def main(argv=None) -> int:
                     t = time.perf_counter()
                     r = isojax.match(src, tgt, cfg, ground_truth=gt)
                     el = time.perf_counter() - t
-                    g = r.ground_truth
-                    rows.append(dict(base, method=method, time=el, n_bases=[len(r.source_bases),
-                                                                           len(r.target_bases)],
-                                     d_iso_initial=r.d_iso_initial, d_iso=r.d_iso, v_iso_max=r.v_iso_max,
-                                     d_ground_initial=g["d_ground_initial"], d_ground=g["d_ground"],
-                                     v_ground_max=g["v_ground_max"], d_ground_floor=g["d_ground_floor"],
-                                     orientation=r.orientation, sweeps=r.n_sweeps))
+                    g = r.to_dict()  # units of r
+                    rows.append(dict(base, method=method, time=el, n_bases=[g["n_source_bases"],
+                                                                           g["n_target_bases"]],
+                                     **{k: g[k] for k in ("d_iso_initial", "d_iso", "v_iso_max", "d_ground_initial",
+                                                          "d_ground", "v_ground_max", "d_ground_floor",
+                                                          "orientation")}, sweeps=r.n_sweeps))
                 res = baseline_numpy.baseline_match(src.mesh.vertices, src.mesh.faces, tgt.mesh.vertices,
                                                     tgt.mesh.faces, radius=args.radius, sampling=sampling, seed=seed)
                 res["radius"] = args.radius

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import os
 import sys
@@ -21,6 +20,7 @@ import warnings
 from pathlib import Path
 
 from . import config as _config_module
+from ._files import atomic_write, json_text
 from .config import MatchConfig
 from .errors import IsojaxError
 
@@ -29,11 +29,11 @@ __all__ = ["main", "build_parser", "format_summary"]
 _DEFAULTS = {f.name: f.default for f in dataclasses.fields(MatchConfig)}
 _CHOICES = {
     "sampling": typing.get_args(_config_module.Sampling),
-    "cost": typing.get_args(_config_module.Cost),
+    "assignment_cost": typing.get_args(_config_module.AssignmentCost),
     "greedy": typing.get_args(_config_module.Greedy),
     "moves": typing.get_args(_config_module.Moves),
     "flips": typing.get_args(_config_module.Flips),
-    "assignment": typing.get_args(_config_module.Assignment),
+    "assignment_solver": typing.get_args(_config_module.AssignmentSolver),
 }
 _FLIP_NOTE = "the map reverses orientation: likely a left/right symmetric flip"
 
@@ -90,15 +90,16 @@ def _add_config_flags(p: argparse.ArgumentParser, fields: tuple[str, ...]) -> No
         )
     helps = {
         "sampling": "rule for the next base: random, lowest vertex index, or farthest point",
-        "cost": "initial-matching cost: spectral L2, or L2 plus patch curvature",
+        "assignment_cost": "initial-matching cost: spectral L2, or L2 plus patch curvature",
         "greedy": "greedy refinement: the paper's sequential traversal, batched proposals, or none",
         "moves": "greedy moves: the paper's pseudocode, or injective swaps",
         "flips": "sign pattern: the paper's lowest L, or the best orientation-keeping map of the 4 lowest",
-        "assignment": "Hungarian solver for the initial matching",
+        "assignment_solver": "Hungarian solver for the initial matching (both give the same matching)",
     }
     for field, text in helps.items():
         if field in fields:
-            p.add_argument(f"--{field}", choices=_CHOICES[field], default=S, help=f"{text} {_default(field)}")
+            p.add_argument(f"--{field.replace('_', '-')}", dest=field, choices=_CHOICES[field], default=S,
+                           help=f"{text} {_default(field)}")
     if "largest_component" in fields:
         p.add_argument(
             "--largest-component",
@@ -138,7 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     m.add_argument("source", metavar="SOURCE", help="source mesh file")
     m.add_argument("target", metavar="TARGET", help="target mesh file")
-    m.add_argument("-o", "--output", required=True, metavar="OUT.json", help="where to write the result (JSON)")
+    m.add_argument("-o", "--output", default=None, metavar="OUT.json",
+                   help="also write the result as JSON (every key is explained in README.md)")
     _add_config_flags(m, tuple(_DEFAULTS))
     m.add_argument(
         "--ground-truth",
@@ -192,10 +194,39 @@ def _config_from(args: argparse.Namespace) -> MatchConfig:
 # ---------------------------------------------------------------------------------------------------------------------
 # Commands
 
+#: Set to 0 (or "off") to run without JAX's persistent compilation cache.
+CACHE_ENV = "ISOJAX_COMPILE_CACHE"
+
+
+def compile_cache_dir() -> Path:
+    """The per-user folder of compiled kernels: ``$XDG_CACHE_HOME/isojax/jax`` (default ``~/.cache/isojax/jax``)."""
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(root) / "isojax" / "jax"
+
+
+def _enable_compile_cache() -> None:
+    """Turn on JAX's persistent compilation cache for this command (the library itself never does).
+
+    A second run of a command then loads its kernels from disk instead of compiling them (about 1 s of a cold start).
+    ``ISOJAX_COMPILE_CACHE=0`` turns it off; a folder that cannot be created is skipped silently.
+    """
+    if os.environ.get(CACHE_ENV, "").strip().lower() in ("0", "off", "false", "no"):
+        return
+    folder = compile_cache_dir()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+
 
 def _cmd_match(args: argparse.Namespace) -> int:
     import isojax
-    from isojax.groundtruth import parse_ground_truth
+    from isojax.eval.groundtruth import parse_ground_truth
 
     config = _config_from(args)
     with _AtomicJSON(args.output) as out:
@@ -204,6 +235,7 @@ def _cmd_match(args: argparse.Namespace) -> int:
         geo_src, geo_tgt = isojax.prepare(args.source, args.target, config)
         gt = parse_ground_truth(args.ground_truth, geo_src.mesh.n_input_vertices, geo_tgt.mesh.n_input_vertices)
         t_load = time.perf_counter() - t0
+        _enable_compile_cache()
         result = isojax.match(geo_src, geo_tgt, config, ground_truth=gt)
         d = result.to_dict()
         # match() saw loaded meshes, so its "load" stage is ~0; add the loading done above.
@@ -229,6 +261,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         pair = make_demo_pair()
         t_make = time.perf_counter() - t0
+        _enable_compile_cache()
         result = isojax.match(
             (pair.source_vertices, pair.faces), (pair.target_vertices, pair.faces), config, ground_truth="identity"
         )
@@ -247,8 +280,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from isojax.evaluation import run_evaluation
+    from isojax.eval.evaluation import run_evaluation
 
+    _enable_compile_cache()
     config = _config_from(args)
     if args.limit is not None and args.limit < 1:
         raise CliError(f"--limit {args.limit} must be at least 1")
@@ -293,8 +327,11 @@ def format_summary(d: dict, header: str | None = None) -> str:
     lines.append(f"  v_iso*  (worst base distortion, Eq. 2)      {_f(d['v_iso_max_initial'])} -> {_f(d['v_iso_max'])}")
     if d["unmatched_source"]:
         lines.append(f"  {len(d['unmatched_source'])} source bases left unmatched (more source than target bases)")
+    if d.get("n_shared_targets"):
+        lines.append(f"  {d['n_shared_targets']} target bases are each matched by two or more source bases (the "
+                     "paper's moves allow it; --moves swap keeps the map one-to-one)")
     o0, o = d["orientation_initial"], d["orientation"]
-    lines.append(f"orientation: {_pct(o0)} -> {_pct(o)} of neighbouring base triples keep their orientation")
+    lines.append(f"orientation: {_pct(o0)} -> {_pct(o)} of neighboring base triples keep their orientation")
     if o is not None and math.isfinite(o) and o < 0.5:
         lines.append(f"  note: {_FLIP_NOTE}")
     if "d_ground" in d:
@@ -302,7 +339,8 @@ def format_summary(d: dict, header: str | None = None) -> str:
         lines.append(
             f"ground truth ({d['ground_truth']}{scored}): distance from each match to the true image, in units of r"
         )
-        lines.append(f"  D_ground  (mean, Eq. 3)   {_f(d['d_ground_initial'])} -> {_f(d['d_ground'])}")
+        lines.append(f"  D_ground  (mean, Eq. 3)   {_f(d['d_ground_initial'])} -> {_f(d['d_ground'])}"
+                     + ("  (a whole-body confusion: above 2 r)" if d.get("confused") else ""))
         lines.append(f"  v_ground* (worst, Eq. 4)  {_f(d['v_ground_max_initial'])} -> {_f(d['v_ground_max'])}")
         lines.append(
             f"  floor                     {_f(d['d_ground_floor'])}  (true image to its nearest target "
@@ -314,9 +352,10 @@ def format_summary(d: dict, header: str | None = None) -> str:
                 f"{_f(d['gt_extension_max'])} r away)"
             )
     t = d["timings"]
-    stages = sorted(((v, k) for k, v in t.items() if k != "total"), reverse=True)[:3]
+    stages = sorted(((v, k) for k, v in t.items() if k not in ("total", "compile")), reverse=True)[:3]
     total = t.get("total", sum(t.values()))
-    lines.append(f"time: {total:.2f} s total; " + ", ".join(f"{k} {v:.2f} s" for v, k in stages))
+    compiled = f", of which compiling {t['compile']:.2f} s" if t.get("compile", 0) >= 0.005 else ""
+    lines.append(f"time: {total:.2f} s total{compiled}; " + ", ".join(f"{k} {v:.2f} s" for v, k in stages))
     return "\n".join(lines)
 
 
@@ -324,29 +363,15 @@ def format_summary(d: dict, header: str | None = None) -> str:
 # Atomic JSON output
 
 
-def _json_safe(x):
-    """Non-finite floats become null (strict JSON), NumPy scalars and arrays become Python ones, tuples lists."""
-    if isinstance(x, dict):
-        return {str(k): _json_safe(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
-    if hasattr(x, "tolist") and not isinstance(x, (str, bytes)):  # NumPy / JAX arrays and scalars
-        return _json_safe(x.tolist())
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    return x
-
-
 class _AtomicJSON:
-    """Writes one JSON document to ``path`` via a temporary file in the same directory and `os.replace`.
+    """Writes one JSON document to ``path`` atomically (`isojax._files.atomic_write`).
 
-    The temporary file is made on entry, so an unwritable path fails before any work; on any exception it is
-    removed and an existing ``path`` is left as it was. ``path=None`` writes nothing.
+    The destination is checked on entry (its folder exists and takes a new file), so an unwritable path fails before
+    any work; a failed run leaves an existing ``path`` as it was. ``path=None`` writes nothing.
     """
 
     def __init__(self, path):
         self.path = None if path is None else Path(path)
-        self.tmp = None
 
     def __enter__(self):
         if self.path is None:
@@ -359,33 +384,17 @@ class _AtomicJSON:
         if self.path.is_dir():
             raise CliError(f"{self.path}: is a directory; pass a file name for -o, e.g. {self.path / 'result.json'}")
         try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=parent)
+            with tempfile.TemporaryFile(dir=parent):
+                pass
         except OSError as e:
             raise CliError(f"{self.path}: cannot write in {parent} ({e.strerror}); choose another -o path") from None
-        os.close(fd)
-        self.tmp = Path(tmp)
         return self
 
     def write(self, obj) -> None:
-        if self.path is None:
-            return
-        # One top-level key per line, each value on one line: readable, and diffable run against run.
-        items = [f" {json.dumps(k)}: {json.dumps(v, allow_nan=False)}" for k, v in _json_safe(obj).items()]
-        text = "{\n" + ",\n".join(items) + "\n}\n"
-        with open(self.tmp, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(self.tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; give the result the usual permissions
-        os.replace(self.tmp, self.path)
-        self.tmp = None
+        if self.path is not None:
+            atomic_write(self.path, json_text(obj))
 
     def __exit__(self, *exc):
-        if self.tmp is not None:
-            self.tmp.unlink(missing_ok=True)
-            self.tmp = None
         return False
 
 

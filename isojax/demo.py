@@ -531,7 +531,7 @@ def _walk_pose(V: np.ndarray) -> np.ndarray:
     parts = _part_fields(V)
     for index, limb in enumerate(_LIMBS, start=1):
         # Membership fades from 1 to 0 across the fillet where the limb meets the torso, so the few fillet vertices
-        # that lie past a joint's start move smoothly rather than tearing away from their neighbours.
+        # that lie past a joint's start move smoothly rather than tearing away from their neighbors.
         others = np.delete(parts, index, axis=0).min(axis=0)
         t = np.clip((others - parts[index]) / (2.0 * _MEMBERSHIP_WIDTH) + 0.5, 0.0, 1.0)
         weight = t * t * (3.0 - 2.0 * t)

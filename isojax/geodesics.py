@@ -6,20 +6,22 @@ computed, so a mesh used in many pairs is never recomputed. Rows are computed fr
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
-import itertools
-import weakref
+import multiprocessing
+import operator
 
 import numpy as np
 from scipy.sparse import csgraph
 
-from ._pool import POOL as _POOL
-from ._pool import dijkstra_workers, start_helpers
+from . import _dijkstra_worker
+from .errors import ConfigError
 from .mesh import Mesh, edge_graph, load_mesh
 
-__all__ = ["MeshGeodesics", "geodesic_distances", "dijkstra_workers", "start_helpers"]
+__all__ = ["MeshGeodesics", "geodesic_distances"]
 
-_KEYS = itertools.count()
+# Below this many row entries (sources x vertices) a batch is not worth splitting between processes.
+_MIN_PARALLEL_ENTRIES = 200_000
 
 
 class MeshGeodesics:
@@ -28,21 +30,29 @@ class MeshGeodesics:
     Distances run along mesh edges (the edge graph weighted by edge length), as in the paper. They over-estimate the
     true surface geodesic by a few percent (zig-zag paths), the same on both shapes of a pair.
 
+    scipy's Dijkstra holds the GIL, so threads cannot share the work; ``workers=N`` splits large batches of rows
+    between this process and N worker processes (a `concurrent.futures.ProcessPoolExecutor` started on first need,
+    the graph shipped to each once by its initializer). It pays from a few hundred rows on; the rows are identical
+    either way. Workers are started with the "spawn" method, so a script that uses them must guard its entry point with
+    ``if __name__ == "__main__":``. `close` (or a ``with`` block) stops them; so does garbage collection.
+
     Args:
       mesh: a validated `Mesh` (or anything `load_mesh` accepts).
+      workers: worker processes for `rows` (None or 0: none, the default).
 
     Attributes:
       mesh: the mesh.
       graph: ``[nv, nv]`` symmetric csr matrix of edge lengths.
+      workers: the number of worker processes.
     """
 
-    def __init__(self, mesh: Mesh | object):
+    def __init__(self, mesh: Mesh | object, *, workers: int | None = None):
         self.mesh = mesh if isinstance(mesh, Mesh) else load_mesh(mesh)
         self.graph = edge_graph(self.mesh)
+        self.workers = _check_workers(workers)
+        self._pool: concurrent.futures.ProcessPoolExecutor | None = None
         self._rows: dict[int, np.ndarray] = {}
         self._block: tuple[bytes, np.ndarray] | None = None  # the last batch returned by `rows`
-        self._key = next(_KEYS)
-        weakref.finalize(self, _POOL.forget, self._key)
 
     @property
     def n_vertices(self) -> int:
@@ -84,12 +94,49 @@ class MeshGeodesics:
         return out
 
     def _dijkstra(self, sources: np.ndarray) -> np.ndarray:
-        # Enough work (>= ~1 ms a part) is split between this process and the ready helper processes.
-        parts = 1 + len(_POOL.available()) if _POOL.procs else 1
-        parts = min(parts, len(sources) // 4 or 1)
-        if parts == 1 or len(sources) * self.n_vertices < 200_000:
+        parts = min(1 + self.workers, len(sources) // 4 or 1)
+        if parts == 1 or len(sources) * self.n_vertices < _MIN_PARALLEL_ENTRIES:
             return csgraph.dijkstra(self.graph, directed=True, indices=sources)
-        return np.concatenate(_POOL.compute(self._key, self.graph, np.array_split(sources, parts)))
+        chunks = np.array_split(sources, parts)
+        try:
+            futures = [self._executor().submit(_dijkstra_worker.rows, c) for c in chunks[1:]]
+        except (concurrent.futures.BrokenExecutor, RuntimeError, OSError):
+            futures = []
+        out = [csgraph.dijkstra(self.graph, directed=True, indices=chunks[0])]  # this process does a share too
+        for f, chunk in zip(futures, chunks[1:], strict=False):
+            try:
+                out.append(f.result())
+            except (concurrent.futures.BrokenExecutor, OSError):  # a worker died: its share is computed here
+                out.append(csgraph.dijkstra(self.graph, directed=True, indices=chunk))
+        out += [csgraph.dijkstra(self.graph, directed=True, indices=c) for c in chunks[1 + len(futures):]]
+        if self._pool is not None and getattr(self._pool, "_broken", False):
+            self.close()  # the next batch starts a fresh pool
+        return np.concatenate(out)
+
+    def _executor(self) -> concurrent.futures.ProcessPoolExecutor:
+        if self._pool is None:
+            g = self.graph
+            self._pool = concurrent.futures.ProcessPoolExecutor(
+                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                initializer=_dijkstra_worker.init, initargs=(g.indptr, g.indices, g.data, g.shape[0]))
+        return self._pool
+
+    def close(self) -> None:
+        """Stop the worker processes, if any were started (the cached rows are kept)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> MeshGeodesics:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
+        pool = self.__dict__.get("_pool")
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
 
     def ball(self, source: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """Vertices within ``radius`` (mesh units) of ``source``, by a Dijkstra cut off at the radius (not cached).
@@ -168,6 +215,18 @@ class MeshGeodesics:
         self._block = None
         if keep is not None:
             self.__dict__["diameter"] = keep
+
+
+def _check_workers(workers) -> int:
+    if workers is None:
+        return 0
+    try:
+        n = operator.index(workers)
+    except TypeError:
+        raise ConfigError(f"workers={workers!r} must be a whole number of worker processes (0 for none)") from None
+    if n < 0:
+        raise ConfigError(f"workers={n} must be at least 0 (0: compute every row in this process)")
+    return n
 
 
 def geodesic_distances(mesh, sources) -> np.ndarray:

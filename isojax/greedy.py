@@ -1,6 +1,6 @@
 """Stage 7 (Sec. 5.2), jitted: the isometry-driven greedy optimisation of the base map.
 
-Each matched source s_i asks its base neighbours' matches to vote for their own neighbours; the most voted target t_c
+Each matched source s_i asks its base neighbors' matches to vote for their own neighbors; the most voted target t_c
 replaces t_j when that lowers v_iso (Eq. 2), then the previous holder s_i^+ of t_c may take t_j. Every accepted move
 lowers D_iso (Eq. 1) by exactly 2/|M| times its v_iso gain, so D_iso never increases. Two traversals: ``sequential``
 (the paper's, one pair after the other inside `lax` loops) and ``batched`` (every source's proposal at once, a
@@ -44,7 +44,7 @@ class GreedyResult(NamedTuple):
 
 
 def base_neighbors(D: jax.Array, mask: jax.Array, cutoff, k: int) -> tuple[jax.Array, jax.Array]:
-    """Base neighbours eta(b): the other real bases within ``cutoff``, at most the ``k`` nearest.
+    """Base neighbors eta(b): the other real bases within ``cutoff``, at most the ``k`` nearest.
 
     Returns:
       ``(idx, valid)``: ``[n, k']`` int32 indices and bool validity, k' = min(k, n - 1).
@@ -89,7 +89,7 @@ def _candidates(ctx, perm, i, max_ties):
     nb = ctx.nbr_s[i]
     ok = ctx.nbr_s_ok[i] & ctx.valid[nb]
     tr = jnp.maximum(perm[nb], 0)
-    voted = ctx.nbr_t[tr]  # [k, k] neighbours of the neighbours' matches
+    voted = ctx.nbr_t[tr]  # [k, k] neighbors of the neighbors' matches
     vote_ok = ok[:, None] & ctx.nbr_t_ok[tr]
     flat, flat_ok = voted.reshape(-1), vote_ok.reshape(-1)
     votes = jnp.zeros(m, ctx.D_tgt.dtype).at[flat].add(flat_ok.astype(ctx.D_tgt.dtype))
@@ -254,8 +254,7 @@ def greedy(
     mask_src: jax.Array | None = None,
     mask_tgt: jax.Array | None = None,
     *,
-    radius: float | jax.Array = 0.1,
-    neighbor_factor: float | jax.Array = 2.0,
+    neighbor_cutoff: float | jax.Array = 0.2,
     tol: float | jax.Array = 1e-7,
     mode: Literal["sequential", "batched"] = "sequential",
     moves: Literal["paper", "swap"] = "paper",
@@ -270,21 +269,21 @@ def greedy(
       D_tgt: ``[m, m]`` the same for the target.
       perm0: ``[n]`` int initial map (-1 unmatched). Unmatched sources stay unmatched (they are not in the list).
       mask_src, mask_tgt: ``[n]``, ``[m]`` bool, False for padding.
-      radius: patch radius r (normalised); base neighbours are the bases within ``neighbor_factor * r``.
-      neighbor_factor: 2 by default: bases whose patches touch.
+      neighbor_cutoff: base neighbors eta(b) are the other bases within this normalised distance
+        (`MatchConfig.neighbor_cutoff`: 2r by default, the bases whose patches touch).
       tol: a move needs a v_iso gain above this.
       mode: ``"sequential"``: the paper's traversal of the correspondence list in source order, each move applied at
         once. ``"batched"``: all proposals of a round evaluated in one vectorised step (see `_batched_round`).
       moves: ``"paper"`` (the pseudocode, may let two sources share a target) or ``"swap"`` (injective exchanges).
       max_sweeps: sweep (round) cap; the trace has ``max_sweeps + 1`` entries.
-      max_neighbors: at most this many nearest neighbours per base (array size).
+      max_neighbors: at most this many nearest neighbors per base (array size).
       max_ties: at most this many tied most-voted candidates are compared.
 
     Returns:
       `GreedyResult`. D_iso never increases from sweep to sweep.
 
     Recompiles when n, m, the dtype or a static option (mode, moves, max_sweeps, max_neighbors, max_ties) changes;
-    radius, neighbor_factor and tol are traced.
+    neighbor_cutoff and tol are traced.
     """
     n, m = D_src.shape[0], D_tgt.shape[0]
     ms = jnp.ones(n, bool) if mask_src is None else mask_src
@@ -292,7 +291,7 @@ def greedy(
     dt = D_src.dtype
     perm0 = jnp.where(ms & (perm0 >= 0), perm0, -1).astype(jnp.int32)
     valid = matched(perm0, ms)
-    cutoff = jnp.asarray(radius, dt) * jnp.asarray(neighbor_factor, dt)
+    cutoff = jnp.asarray(neighbor_cutoff, dt)
     nbr_s, nbr_s_ok = base_neighbors(D_src, ms, cutoff, max_neighbors)
     nbr_t, nbr_t_ok = base_neighbors(D_tgt, mt, cutoff, max_neighbors)
     ctx = _Ctx(D_src, D_tgt, valid, jnp.maximum(jnp.sum(valid), 1).astype(dt), nbr_s, nbr_s_ok, nbr_t, nbr_t_ok,

@@ -19,7 +19,7 @@ import trimesh
 
 from .errors import ComponentError, MeshError, MeshFileError, NonManifoldError
 
-__all__ = ["Mesh", "load_mesh", "edge_graph"]
+__all__ = ["Mesh", "load_mesh", "edge_graph", "inverse_permutation"]
 
 # A face counts as zero-area when its area is at most this fraction of the squared bounding-box diagonal.
 _ZERO_AREA_RTOL = 1e-16
@@ -46,8 +46,8 @@ class Mesh:
       faces: ``[nf, 3]`` int64 vertex indices of each triangle (into ``vertices``).
       name: what error messages call this mesh: the path as the caller gave it, ``"<array>"`` or ``"<trimesh>"``.
       vertex_index: ``[nv]`` int64, the index of each kept vertex in the input's vertex order, ascending. It is
-        ``arange(nv)`` unless ``largest_component=True`` dropped vertices; use it to map ground truth given in the
-        input's indices onto this mesh (``np.searchsorted(vertex_index, gt)`` after checking membership).
+        ``arange(nv)`` unless ``largest_component=True`` dropped vertices. `to_file_index` and `from_file_index`
+        convert between the two orders.
       n_input_vertices: vertex count of the input before anything was dropped.
     """
 
@@ -120,9 +120,47 @@ class Mesh:
         edges, counts = self._edges_and_counts
         return _readonly(edges[counts == 1])
 
+    def to_file_index(self, idx) -> np.ndarray:
+        """Indices into this mesh's vertices -> the same vertices' indices in the input file's order."""
+        return self.vertex_index[np.asarray(idx, dtype=np.int64)]
+
+    def from_file_index(self, idx, *, what: str = "vertex", dropped: str = "raise") -> np.ndarray:
+        """File-order vertex indices -> indices into this mesh's vertices.
+
+        Args:
+          idx: integer indices in the input file's vertex order.
+          what: names the indices in an error message (e.g. "base vertex").
+          dropped: ``"raise"`` for an index of a vertex that ``largest_component=True`` dropped, or ``"-1"`` to
+            return -1 for it.
+
+        Raises:
+          MeshError: an index is not a whole number in ``[0, n_input_vertices)``, or (``dropped="raise"``) names a
+            dropped vertex.
+        """
+        a = np.asarray(idx)
+        if a.size and (a.dtype.kind not in "iu" or a.min() < 0 or a.max() >= self.n_input_vertices):
+            bad = a.ravel()[0] if a.dtype.kind not in "iu" else (a.min() if a.min() < 0 else a.max())
+            raise MeshError(f"{self.name}: {what} index {bad} is not a vertex of this mesh (0-based indices below "
+                            f"{self.n_input_vertices}); check that the indices belong to this file")
+        lookup = np.full(self.n_input_vertices, -1, dtype=np.int64)
+        lookup[self.vertex_index] = np.arange(self.n_vertices)
+        out = lookup[a.astype(np.int64)]
+        if dropped == "raise" and (out < 0).any():
+            raise MeshError(f"{self.name}: {what} {int(a.ravel()[np.argmax(out.ravel() < 0)])} lies on a part of the "
+                            "mesh that largest_component=True dropped; choose vertices on the largest component")
+        return out
+
     def to_trimesh(self) -> trimesh.Trimesh:
         """A ``trimesh.Trimesh`` of copies of the arrays, built with ``process=False`` so the vertex order is kept."""
         return trimesh.Trimesh(vertices=self.vertices.copy(), faces=self.faces.copy(), process=False)
+
+
+def inverse_permutation(order) -> np.ndarray:
+    """``inv`` with ``inv[order[a]] = a``: where each old index went, for a reordering ``new a = old order[a]``."""
+    order = np.asarray(order, dtype=np.int64)
+    inv = np.empty_like(order)
+    inv[order] = np.arange(len(order))
+    return inv
 
 
 def edge_graph(mesh: Mesh) -> scipy.sparse.csr_matrix:
@@ -150,7 +188,6 @@ def load_mesh(
     name: str | None = None,
     largest_component: bool = False,
     allow_nonmanifold: bool = False,
-    _arrays: tuple | None = None,
 ) -> Mesh:
     """Read a triangle mesh and check that isojax can match it.
 
@@ -203,7 +240,7 @@ def load_mesh(
         return source if name is None or name == source.name else dataclasses.replace(source, name=name)
     if isinstance(source, (str, os.PathLike)):
         label = name if name is not None else os.fspath(source)
-        V, F = _read_file(Path(source), label) if _arrays is None else _arrays
+        V, F = _read_file(Path(source), label)
     elif isinstance(source, trimesh.Trimesh):
         label = name if name is not None else "<trimesh>"
         V, F = source.vertices, source.faces
@@ -394,7 +431,7 @@ def _validate(V, F, name: str, *, largest_component: bool, allow_nonmanifold: bo
             "mesh.update_faces(mesh.nondegenerate_faces()), which keeps vertex indices"
         )
 
-    # 6. Duplicate vertices: sort rows lexicographically and compare neighbours (== treats -0.0 and 0.0 as equal).
+    # 6. Duplicate vertices: sort rows lexicographically and compare neighbors (== treats -0.0 and 0.0 as equal).
     # A coincident pair is an unwelded seam (an error) when either vertex lies on a boundary edge or is used by no
     # face; two interior vertices at one position are a point where a closed surface touches itself (some FAUST
     # remeshings have them), which Dijkstra on the edge graph handles, so they are kept.

@@ -158,7 +158,7 @@ def bases_from_vertices(geo: MeshGeodesics, base_idx, radius: float) -> Bases:
     Args:
       geo: the mesh's `MeshGeodesics`.
       base_idx: ``[n]`` vertex indices of the mesh (loaded indices), distinct.
-      radius: patch radius r (normalised); it sets the patches and the greedy's base neighbours.
+      radius: patch radius r (normalised); it sets the patches and the greedy's base neighbors.
     """
     base_idx = np.asarray(base_idx, dtype=np.int64).reshape(-1)
     if base_idx.size and (base_idx.min() < 0 or base_idx.max() >= geo.n_vertices):

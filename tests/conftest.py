@@ -142,6 +142,39 @@ def jax_enable_x64():
         jax.config.update("jax_enable_x64", old)
 
 
+class _CompileCount:
+    n = 0
+
+
+@pytest.fixture(scope="session")
+def count_compiles():
+    """``with count_compiles() as c: ...`` then ``c.n``: XLA compilations in the block (public `jax.monitoring`)."""
+    import contextlib
+
+    import jax.monitoring
+
+    active: list[_CompileCount] = []
+
+    def listener(event, duration, **_):
+        if event == "/jax/core/compile/backend_compile_duration":
+            for c in active:
+                c.n += 1
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+
+    @contextlib.contextmanager
+    def counting():
+        c = _CompileCount()
+        active.append(c)
+        try:
+            yield c
+        finally:
+            active.remove(c)
+
+    yield counting
+    jax.monitoring.unregister_event_duration_listener(listener)
+
+
 # ---------------------------------------------------------------------------------------------------------------------
 # Geodesic-like distance matrices
 

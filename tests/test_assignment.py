@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
 
-from isojax import MeshGeodesics, combined_cost, hungarian, l2_cost, linear_assignment, patch_curvature, sample_bases
-from isojax.assignment import curvature_cost
+from isojax import MeshGeodesics, hungarian, sample_bases
+from isojax.assignment import combined_cost, curvature_cost, l2_cost, linear_assignment, patch_curvature
 
 SHAPES = [(12, 12), (14, 10), (10, 14)]
 

@@ -24,8 +24,8 @@ from isojax.demo import make_demo_pair
 DATA = Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 RADIUS = "0.2"
 REQUIRED_KEYS = {
-    "source_bases",
-    "target_bases",
+    "base_idx_src",
+    "base_idx_tgt",
     "matches",
     "unmatched_source",
     "radius",
@@ -113,7 +113,7 @@ def check_result(d: dict) -> None:
 def check_result_no_gt(d: dict) -> None:
     assert REQUIRED_KEYS - {"d_ground", "v_ground_max", "d_ground_floor"} <= d.keys()
     assert d["d_iso"] <= d["d_iso_initial"] + 1e-6  # the greedy never increases D_iso
-    src, tgt = set(d["source_bases"]), set(d["target_bases"])
+    src, tgt = set(d["base_idx_src"]), set(d["base_idx_tgt"])
     assert d["matches"] and all(s in src and t in tgt for s, t in d["matches"])
     assert len({s for s, _ in d["matches"]}) == len(d["matches"])
     assert set(d["unmatched_source"]) == src - {s for s, _ in d["matches"]}
@@ -133,7 +133,7 @@ def test_help_version_and_usage_errors(capsys):
     code, out, _ = run(capsys, "--version")
     assert code == 0 and out.startswith("isojax ")
     assert run(capsys)[0] == 2  # no command
-    assert run(capsys, "match", "a.off", "b.off")[0] == 2  # no -o
+    assert run(capsys, "match", "a.off")[0] == 2  # no target
     assert run(capsys, "match", "a.off", "b.off", "-o", "x.json", "--sampling", "bogus")[0] == 2
     assert run(capsys, "match", "a.off", "b.off", "-o", "x.json", "--radius", "0.1", "--n-bases", "40")[0] == 2
 
@@ -239,7 +239,7 @@ def test_largest_component(pair, files, tmp_path, capsys):
     assert "2 connected components" in assert_bad_input(code, err, out_path) and "--largest-component" in err
     d = assert_ok(run(capsys, *args, "--largest-component")[0], out_path)
     check_result(d)
-    assert max(d["source_bases"]) < len(Vs)
+    assert max(d["base_idx_src"]) < len(Vs)
 
 
 def test_allow_nonmanifold(pair, files, tmp_path, capsys):
@@ -376,6 +376,13 @@ def test_failed_run_keeps_existing_output(files, tmp_path, capsys):
     assert code == 2 and err.startswith("isojax: error:")
     assert out_path.read_text() == "previous result\n"
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_match_without_output_prints_the_summary_and_writes_nothing(files, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code, out, err = run(capsys, "match", files["src.off"], files["tgt.off"], "--radius", RADIUS)
+    assert code == 0 and "D_iso" in out and "wrote" not in out
+    assert list(tmp_path.iterdir()) == []  # nothing written in the working folder
 
 
 def test_internal_error_exits_1(files, tmp_path, capsys, monkeypatch):

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from isojax import d_iso, isometry_measures, v_iso
+from isojax.cost import d_iso, isometry_measures, v_iso
 
 
 def loop_v_iso(Ds, Dt, perm, mask=None) -> np.ndarray:

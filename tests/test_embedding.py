@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from isojax import gaussian_affinity, spectral_embedding
+from isojax.embedding import gaussian_affinity, spectral_embedding
 
 
 def numpy_embedding(D: np.ndarray, k: int, sigma: float = 1.0) -> tuple[np.ndarray, np.ndarray]:

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
-import os
 from pathlib import Path
 
 import numpy as np
@@ -13,12 +11,12 @@ import trimesh
 
 import isojax
 from isojax.cli import main
-from isojax.datasets import open_dataset
 from isojax.demo import make_demo_pair
-from isojax.evaluation import PairContext, score_map
-from isojax.groundtruth import VertexMap, truth_distances
-from isojax.metrics import tangent_directions
-from isojax.protocol import shuffle_and_move
+from isojax.eval.datasets import open_dataset
+from isojax.eval.groundtruth import VertexMap, identity_map
+from isojax.eval.metrics import pair_context, score_map
+from isojax.eval.protocol import shuffle_and_move
+from isojax.mesh import inverse_permutation
 
 
 def mirror_symmetric_mesh():
@@ -32,16 +30,12 @@ def mirror_symmetric_mesh():
     return isojax.load_mesh((V, ico.faces), name="ellipsoid"), sigma
 
 
-def context_for(geo_s, geo_t, gt, b_s, b_t, gt_sym=None, radius=0.2):
-    G = truth_distances(gt, geo_s, geo_t, b_s, b_t)[0]
-    G_sym = None if gt_sym is None else truth_distances(gt_sym, geo_s, geo_t, b_s, b_t)[0]
-    return PairContext(
-        D_src=geo_s.pairwise(b_s), D_tgt=geo_t.pairwise(b_t), G=G, G_sym=G_sym, radius=radius,
-        princeton_scale=geo_t.diameter / math.sqrt(geo_t.mesh.area),
-        frames_src=tangent_directions(geo_s, b_s, radius),
-        frames_tgt=tangent_directions(geo_t, b_t, radius),
-        cutoff=2 * radius,
-    )
+RADIUS = 0.2
+
+
+def context_for(geo_s, geo_t, gt, b_s, b_t, gt_sym=None):
+    return pair_context(geo_s, geo_t, b_s, b_t, geo_s.pairwise(b_s), geo_t.pairwise(b_t), radius=RADIUS,
+                        cutoff=2 * RADIUS, ground_truth=gt, symmetric=gt_sym)
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +44,7 @@ def shuffled_pair():
     moved = shuffle_and_move(mesh, seed=3)
     geo_s, geo_t = isojax.MeshGeodesics(mesh), isojax.MeshGeodesics(moved.mesh)
     nv = mesh.n_vertices
-    gt = moved.carry(isojax.identity_map(nv))
+    gt = moved.carry(identity_map(nv))
     gt_sym = moved.carry(VertexMap(np.arange(nv), sigma, "mirror"))
     return mesh, sigma, moved, geo_s, geo_t, gt, gt_sym
 
@@ -90,14 +84,13 @@ def test_symmetric_map_is_large_direct_error_but_symmetric_aware_like_the_truth(
     mesh, sigma, moved, geo_s, geo_t, gt, gt_sym = shuffled_pair
     b = isojax.sample_bases(geo_s, 0.2, seed=0).base_idx
     b_s = np.unique(np.concatenate([b, sigma[b]]))  # a mirror-closed base set
-    inv = np.empty_like(moved.order)
-    inv[moved.order] = np.arange(len(inv))
+    inv = inverse_permutation(moved.order)
     ctx = context_for(geo_s, geo_t, gt, b_s, inv[b_s], gt_sym)  # target bases: the true images
     truth = np.arange(len(b_s))
     composed = np.searchsorted(b_s, sigma[b_s])  # the true map composed with the symmetry
     t, f = score_map(ctx, truth), score_map(ctx, composed)
     assert t["d_ground"] == pytest.approx(0.0, abs=1e-12) and not t["flipped"]
-    assert f["d_ground"] > 2.0 and f["flipped"]  # far from the truth, in units of r
+    assert f["d_ground"] > 2.0 * RADIUS and f["flipped"] and f["confused"]  # far from the truth
     assert f["d_ground_symaware"] == pytest.approx(t["d_ground_symaware"], abs=1e-12)
     assert f["orientation"] < 0.2 < 0.8 < t["orientation"]  # a mirror reverses orientation
     assert f["d_iso"] == pytest.approx(t["d_iso"], abs=1e-6)  # and is an isometry
@@ -162,7 +155,7 @@ def test_evaluate_cli_writes_every_file(tmp_path):
     for r in rows:
         assert r["d_ground_floor"] <= r["d_ground"] + 1e-9
         if r["method"].startswith("isojax"):
-            assert r["d_iso"] <= r["initial_d_iso"] + 1e-6
+            assert r["d_iso"] <= r["d_iso_initial"] + 1e-6
     curve = np.loadtxt(out / "princeton.csv", delimiter=",", skiprows=1)
     assert np.all(np.diff(curve[:, 1:], axis=0) >= 0)
     assert "| dataset | method |" in (out / "summary.md").read_text()
@@ -170,7 +163,7 @@ def test_evaluate_cli_writes_every_file(tmp_path):
     out2 = tmp_path / "again"
     assert main(["evaluate", str(seq), "-o", str(out2), "--limit", "2", "--radius", "0.15", "--quiet"]) == 0
     again = [json.loads(line) for line in (out2 / "pairs.jsonl").read_text().splitlines()]
-    key = ("d_iso", "d_ground", "initial_d_iso")
+    key = ("d_iso", "d_ground", "d_iso_initial")
     assert [[r.get(k) for k in key] for r in rows] == [[r.get(k) for k in key] for r in again]
 
 
@@ -181,11 +174,8 @@ def test_evaluate_bad_dataset_is_one_line_error(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.skipif(not (Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
-                         / "faust_5k_bcicp").is_dir(), reason="../shared/data not found: real-data test skipped")
-def test_real_vts_dataset_has_symmetric_truth():
-    data = Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
-    ds = open_dataset(data / "faust_5k_bcicp")
+def test_real_vts_dataset_has_symmetric_truth(data_dir):
+    ds = open_dataset(data_dir / "faust_5k_bcicp")
     assert ds.layout == "vts" and len(ds.shapes) == 20
     pairs = ds.pairs()
     assert len(pairs) == 22  # the test_pairs.txt pairs with both shapes present

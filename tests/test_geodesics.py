@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from scipy.sparse import csgraph
 
-from isojax import MeshGeodesics, geodesic_distances, load_mesh
+from isojax import ConfigError, MeshGeodesics, load_mesh
+from isojax.geodesics import geodesic_distances
 
 geodesics_module = importlib.import_module("isojax.geodesics")
 
@@ -203,25 +204,23 @@ def test_diameter_does_not_depend_on_the_vertex_order_of_a_symmetric_mesh(icosph
         assert MeshGeodesics(shuffled(icosphere, seed)).diameter == pytest.approx(d, rel=1e-9)
 
 
-def test_rows_split_with_helper_processes_equal_one_scipy_call(blob):
-    """Rows computed partly by the helper processes equal scipy's own, and a dead helper changes nothing."""
-    import time
-
-    from isojax import geodesics as G
-
-    geo = MeshGeodesics(blob)
+def test_rows_split_with_worker_processes_equal_one_scipy_call(blob):
+    """Rows computed partly by worker processes equal scipy's own; a worker that dies changes nothing but the time."""
     sources = np.arange(0, blob.n_vertices, 2)[:320]  # enough work (320 x 642 vertices) to be split
-    ref = csgraph.dijkstra(geo.graph, directed=True, indices=sources)
-    if G.dijkstra_workers() == 0:
-        pytest.skip("no helper processes on this machine (one CPU, or ISOJAX_DIJKSTRA_WORKERS=0)")
-    G._POOL.start()
-    deadline = time.perf_counter() + 20
-    while not G._POOL.available() and time.perf_counter() < deadline:
-        time.sleep(0.05)
-    assert G._POOL.available(), "the helper process never reported ready"
-    np.testing.assert_array_equal(geo.rows(sources), ref)
-    # A helper that died: the rows are computed here instead, and the pool is switched off.
-    G._POOL.procs[0].kill()
-    G._POOL.procs[0].wait()
-    again = MeshGeodesics(blob)
-    np.testing.assert_array_equal(again.rows(sources[::-1]), ref[::-1])
+    with MeshGeodesics(blob, workers=1) as geo:
+        ref = csgraph.dijkstra(geo.graph, directed=True, indices=sources)
+        np.testing.assert_array_equal(geo.rows(sources), ref)
+        assert geo._pool is not None
+        for p in list(geo._pool._processes.values()):  # kill the worker: the next batch is computed anyway
+            p.kill()
+            p.join()
+        geo.clear()
+        np.testing.assert_array_equal(geo.rows(sources[::-1]), ref[::-1])
+    assert geo._pool is None  # the with block stopped the workers
+
+
+def test_workers_are_opt_in_and_checked(blob):
+    assert MeshGeodesics(blob).workers == 0
+    for bad in (-1, 1.5, "2"):
+        with pytest.raises(ConfigError, match="workers"):
+            MeshGeodesics(blob, workers=bad)

@@ -16,15 +16,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from isojax import base_neighbors, d_iso, greedy
+from isojax.cost import d_iso
+from isojax.greedy import base_neighbors, greedy
 
 RADIUS = 0.18
 MAX_SWEEPS = 20
 
 
 OPTIONS = dict(
-    radius=RADIUS,
-    neighbor_factor=2.0,
+    neighbor_cutoff=2.0 * RADIUS,
     tol=1e-7,
     mode="sequential",
     moves="paper",
@@ -351,7 +351,7 @@ def test_a_few_swapped_pairs_on_an_isometric_pair_are_repaired(blob_base_distanc
     for a, b in [(0, 7), (3, 15), (11, 20)]:
         perm0[a], perm0[b] = perm0[b], perm0[a]
     d0 = np_d_iso(Ds, Dt, perm0)
-    res = run(Ds, Dt, perm0, radius=0.18, mode=mode, moves=moves)
+    res = run(Ds, Dt, perm0, neighbor_cutoff=0.36, mode=mode, moves=moves)
     assert float(res.d_iso) < d0
     np.testing.assert_array_equal(np.asarray(res.perm), truth)
     assert float(res.d_iso) == pytest.approx(0.0, abs=1e-6)
@@ -424,11 +424,14 @@ def test_vmap_over_padded_pairs_equals_single_calls(mode, moves):
         np.testing.assert_array_equal(np.asarray(padded_single.perm), np.asarray(batch.perm[b]))
 
 
-def test_second_call_with_same_shapes_does_not_recompile():
+def test_second_call_with_same_shapes_does_not_recompile(count_compiles):
     Ds, Dt, p0, _ = make_case(24, 24, seed=3)
-    jax.block_until_ready(run(Ds, Dt, p0, mode="sequential", moves="paper", tol=1e-7))
-    size = greedy._cache_size()
+    with count_compiles() as first:
+        jax.block_until_ready(run(Ds, Dt, p0, mode="sequential", moves="paper", tol=1e-7))
     Ds2, Dt2, p02, _ = make_case(24, 24, seed=4)
-    # new values, and a new radius and tol: those are traced
-    jax.block_until_ready(run(Ds2, Dt2, p02, mode="sequential", moves="paper", radius=0.2, tol=1e-6))
-    assert size >= 1 and greedy._cache_size() == size
+    # new values, and a new cutoff and tol: those are traced
+    with count_compiles() as second:
+        jax.block_until_ready(run(Ds2, Dt2, p02, mode="sequential", moves="paper", neighbor_cutoff=0.4, tol=1e-6))
+    with count_compiles() as third:  # a static option changed: this one compiles
+        jax.block_until_ready(run(Ds2, Dt2, p02, mode="sequential", moves="paper", max_ties=4))
+    assert second.n == 0 and third.n >= 1 and first.n >= 0

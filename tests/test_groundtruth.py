@@ -1,14 +1,22 @@
-"""Tests of isojax.groundtruth: .vts (1-based) and MAP.txt reading, every error, the vertex-count check, the extension
-of a partial map to every vertex (against brute force) and target reordering. Files are written to ``tmp_path``; one
-test reads the real FAUST .vts files when the shared data set is present."""
+"""Tests of isojax.eval.groundtruth: .vts (1-based) and MAP.txt reading, every error, the vertex-count check, the
+extension of a partial map to every vertex (against brute force) and target reordering. Files are written to
+``tmp_path``; one test reads the real FAUST .vts files when the shared data set is present."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from isojax import GroundTruthError, VertexMap, identity_map, load_pairs_file, load_vts_pair, true_images
-from isojax.groundtruth import parse_ground_truth, read_vts
+from isojax import GroundTruthError
+from isojax.eval.groundtruth import (
+    VertexMap,
+    identity_map,
+    load_pairs_file,
+    load_vts_pair,
+    parse_ground_truth,
+    read_vts,
+    true_images,
+)
 
 
 def write(path, text: str):

@@ -1,105 +1,118 @@
-"""Tests of isojax.metrics: D_ground / v_ground / the floor (Eq. 3-4) against NumPy and as a property, the oracle map,
-Princeton curves, vertex normals, tangent directions and the orientation check on a mesh and its mirror image."""
+"""Tests of the one scorer, isojax.eval.metrics: every measure of a map against plain loops over an independently
+computed ground truth, the floor as a property of the pair, the oracle map, flips, and Princeton curves."""
 
 from __future__ import annotations
 
-import itertools
-
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from isojax import (
-    MeshGeodesics,
-    ground_truth_measures,
-    load_mesh,
-    oracle_perm,
-    orientation_agreement,
-    princeton_curve,
-    sample_bases,
-)
-from isojax.metrics import orientation_signs, tangent_directions, vertex_normals
+from isojax import MeshGeodesics, sample_bases
+from isojax.eval.groundtruth import identity_map
+from isojax.eval.metrics import FLIP_THRESHOLD, oracle_perm, pair_context, princeton_curve, score_map, truth_scores
+from isojax.eval.protocol import shuffle_and_move
+from isojax.mesh import inverse_permutation
 
-N, M = 12, 10
+R = 0.15
 
 
-def random_problem(seed: int):
-    """``(G, perm, scored, mask_tgt)`` of fixed shapes: perm maps into real targets or is -1."""
+@pytest.fixture(scope="module")
+def pair(blob):
+    """The blob against its shuffled, moved copy, bases sampled independently; the true image of source vertex v is
+    target vertex inv[v]."""
+    moved = shuffle_and_move(blob, seed=4)
+    geo_s, geo_t = MeshGeodesics(blob), MeshGeodesics(moved.mesh)
+    b_s = sample_bases(geo_s, R, seed=0).base_idx
+    b_t = sample_bases(geo_t, R, seed=1).base_idx
+    inv = inverse_permutation(moved.order)
+    ctx = pair_context(geo_s, geo_t, b_s, b_t, geo_s.pairwise(b_s), geo_t.pairwise(b_t), radius=R, cutoff=2 * R,
+                       ground_truth=moved.carry(identity_map(blob.n_vertices)))
+    # The reference: distances on the target between base j and the true image of source base i, straight from
+    # the Dijkstra rows of the target bases (no isojax ground-truth code involved).
+    G = geo_t.rows(b_t)[:, inv[b_s]].T / geo_t.diameter
+    return ctx, G, geo_t
+
+
+def random_map(n, m, seed, unmatched=0.2):
     rng = np.random.default_rng(seed)
-    G = rng.uniform(0.0, 1.0, (N, M))
-    mt = rng.random(M) < 0.8
-    mt[rng.integers(M)] = True
-    real = np.flatnonzero(mt)
-    perm = rng.choice(real, N).astype(np.int32)
-    perm[rng.random(N) < 0.25] = -1
-    scored = rng.random(N) < 0.85
-    return G, perm, scored, mt
+    perm = rng.integers(0, m, size=n)
+    perm[rng.random(n) < unmatched] = -1
+    return perm
 
 
-def numpy_measures(G, perm, scored, mt):
-    w = scored & (perm >= 0)
-    err = np.where(w, G[np.arange(len(G)), np.maximum(perm, 0)], 0.0)
-    nearest = np.where(mt[None, :], G, np.inf).min(axis=1)
-    c = max(w.sum(), 1)
-    return err.sum() / c, err, err.max(), nearest[w].sum() / c, w.sum()
+def loop_d_iso(D_s, D_t, perm):
+    M = [i for i in range(len(perm)) if perm[i] >= 0]
+    return sum(abs(D_s[i, j] - D_t[perm[i], perm[j]]) for i in M for j in M) / len(M) ** 2
 
 
-def measures(G, perm, scored=None, mt=None):
-    scored = None if scored is None else jnp.asarray(scored)
-    mt = None if mt is None else jnp.asarray(mt)
-    return ground_truth_measures(jnp.asarray(G, jnp.float32), jnp.asarray(perm, jnp.int32), scored, mt)
+@pytest.mark.parametrize("seed", range(4))
+def test_score_map_equals_loops(pair, seed):
+    ctx, G, geo_t = pair
+    n, m = G.shape
+    perm = random_map(n, m, seed)
+    s = score_map(ctx, perm)
+    matched = [i for i in range(n) if perm[i] >= 0]
+    err = [G[i, perm[i]] for i in matched]
+    assert s["d_ground"] == pytest.approx(np.mean(err), rel=1e-12)
+    assert s["v_ground_max"] == pytest.approx(max(err), rel=1e-12)
+    assert s["d_ground_floor"] == pytest.approx(np.mean([min(G[i]) for i in range(n)]), rel=1e-12)
+    assert s["n_matched"] == len(matched)
+    targets = [perm[i] for i in matched]
+    assert s["n_distinct_targets"] == len(set(targets))
+    assert s["n_shared_targets"] == sum(targets.count(t) > 1 for t in set(targets))
+    assert s["d_iso"] == pytest.approx(loop_d_iso(ctx.D_src, ctx.D_tgt, perm), rel=1e-5)
+    assert s["confused"] == (s["d_ground"] > FLIP_THRESHOLD * R)
+    scale = geo_t.diameter / np.sqrt(geo_t.mesh.area)
+    np.testing.assert_allclose(s["princeton_errors"], np.array(err) * scale, rtol=1e-12)
 
 
-@pytest.mark.parametrize("seed", range(5))
-def test_measures_equal_numpy(seed):
-    G, perm, scored, mt = random_problem(seed)
-    got = measures(G, perm, scored, mt)
-    d, err, vmax, floor, n_scored = numpy_measures(G, perm, scored, mt)
-    assert float(got.d_ground) == pytest.approx(d, rel=1e-5)
-    np.testing.assert_allclose(np.asarray(got.v_ground), err, rtol=1e-5)
-    assert float(got.v_ground_max) == pytest.approx(vmax, rel=1e-5)
-    assert float(got.floor) == pytest.approx(floor, rel=1e-5)
-    assert int(got.n_scored) == n_scored
-
-
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(st.integers(0, 2**32 - 1))
-def test_floor_never_exceeds_d_ground(seed):
-    G, perm, scored, mt = random_problem(seed)
-    got = measures(G, perm, scored, mt)
-    assert float(got.floor) <= float(got.d_ground) + 1e-7
-    # ... and the oracle map reaches the floor exactly
-    oracle = np.asarray(oracle_perm(jnp.asarray(G, jnp.float32), jnp.asarray(mt)))
-    assert np.all(mt[oracle])
-    best = measures(G, oracle, scored, mt)
-    assert float(best.d_ground) == pytest.approx(float(best.floor), rel=1e-6, abs=1e-7)
+def test_floor_is_reached_by_the_oracle_and_never_beaten(pair, seed):
+    ctx, G, _ = pair
+    oracle = oracle_perm(ctx.G)
+    np.testing.assert_array_equal(oracle, np.argmin(G, axis=1))
+    assert score_map(ctx, oracle)["d_ground"] == pytest.approx(ctx.floor, rel=1e-12)
+    full = random_map(*G.shape, seed, unmatched=0.0)  # every source matched: the floor is a lower bound
+    assert ctx.floor <= score_map(ctx, full)["d_ground"] + 1e-12
 
 
-def test_oracle_perm_is_the_nearest_real_target():
-    G, _, _, mt = random_problem(3)
-    oracle = np.asarray(oracle_perm(jnp.asarray(G, jnp.float32), jnp.asarray(mt)))
-    np.testing.assert_array_equal(oracle, np.argmin(np.where(mt[None, :], G, np.inf), axis=1))
-    np.testing.assert_array_equal(np.asarray(oracle_perm(jnp.asarray(G, jnp.float32))), np.argmin(G, axis=1))
+def test_the_floor_is_one_number_per_pair(pair):
+    # It does not depend on which sources a map leaves unmatched (an earlier version averaged over matched ones).
+    ctx, G, _ = pair
+    floors = {score_map(ctx, random_map(*G.shape, s, unmatched=0.5))["d_ground_floor"] for s in range(5)}
+    assert floors == {ctx.floor}
 
 
-def test_a_perfect_map_scores_zero():
-    rng = np.random.default_rng(0)
-    truth = rng.permutation(M)[:N] if N <= M else rng.choice(M, N)
-    G = rng.uniform(0.1, 1.0, (N, M))
-    G[np.arange(N), truth] = 0.0  # each source's true image is a target base
-    got = measures(G, truth)
-    assert float(got.d_ground) == 0.0 and float(got.floor) == 0.0 and float(got.v_ground_max) == 0.0
-    assert int(got.n_scored) == N
-    wrong = measures(G, np.roll(truth, 1))
-    assert float(wrong.d_ground) > 0.1 and float(wrong.floor) == 0.0
+def test_a_map_onto_the_true_images_scores_zero(blob):
+    moved = shuffle_and_move(blob, seed=2)
+    geo_s, geo_t = MeshGeodesics(blob), MeshGeodesics(moved.mesh)
+    b_s = sample_bases(geo_s, R, seed=0).base_idx
+    b_t = inverse_permutation(moved.order)[b_s]  # the target bases ARE the true images
+    ctx = pair_context(geo_s, geo_t, b_s, b_t, geo_s.pairwise(b_s), geo_t.pairwise(b_t), radius=R, cutoff=2 * R,
+                       ground_truth=moved.carry(identity_map(blob.n_vertices)))
+    s = score_map(ctx, np.arange(len(b_s)))
+    assert s["d_ground"] == 0.0 and s["v_ground_max"] == 0.0 and ctx.floor == 0.0
+    assert s["d_iso"] == pytest.approx(0.0, abs=1e-6) and s["orientation"] > 0.95 and not s["confused"]
+    wrong = score_map(ctx, np.roll(np.arange(len(b_s)), 1))
+    assert wrong["d_ground"] > 0.1 and wrong["d_ground_floor"] == 0.0
 
 
-def test_nothing_scored():
-    G, perm, _, _ = random_problem(1)
-    got = measures(G, -np.ones(N, np.int32))
-    assert float(got.d_ground) == 0.0 and float(got.floor) == 0.0 and int(got.n_scored) == 0
+def test_truth_scores_hold_the_initial_and_final_ground_truth_entries(pair):
+    ctx, G, _ = pair
+    a, b = random_map(*G.shape, 0), random_map(*G.shape, 1)
+    t = truth_scores(ctx, a, b)
+    assert t["d_ground"] == score_map(ctx, a)["d_ground"]
+    assert t["d_ground_initial"] == score_map(ctx, b)["d_ground"]
+    assert t["d_ground_floor"] == ctx.floor and t["ground_truth"] == ctx.description
+    assert "d_iso" not in t  # the method's own measure, not the scorer's
+
+
+def test_unmatched_everywhere_scores_nan_not_zero(pair):
+    ctx, G, _ = pair
+    s = score_map(ctx, -np.ones(G.shape[0], int))
+    assert np.isnan(s["d_ground"]) and s["n_matched"] == 0 and not s["confused"]
 
 
 def test_princeton_curve_against_counting():
@@ -113,120 +126,3 @@ def test_princeton_curve_against_counting():
     np.testing.assert_array_equal(frac2, [0.25, 0.75, 0.75, 1.0, 1.0])
     _, empty = princeton_curve([])
     np.testing.assert_array_equal(empty, 0.0)
-
-
-def test_vertex_normals_point_outwards_whatever_the_winding(blob):
-    V, F = blob.vertices, blob.faces
-    N = vertex_normals(V, F)
-    np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1.0)
-    outward = np.einsum("ij,ij->i", N, V - V.mean(0)) > 0
-    assert outward.mean() > 0.95
-    np.testing.assert_allclose(vertex_normals(V, F[:, ::-1]), N, atol=1e-12)
-
-
-RADIUS = 0.2  # on the 642-vertex blob a smaller r leaves many bases without directions (see the xfail below)
-
-
-def all_signs(frames):
-    """``[n, n, n]`` every turn sign, for the loop references."""
-    n = len(frames.N)
-    a, b, c = np.meshgrid(np.arange(n), np.arange(n), np.arange(n), indexing="ij")
-    return orientation_signs(frames, a.ravel(), b.ravel(), c.ravel()).reshape(n, n, n)
-
-
-def signs_of(mesh, base_idx):
-    geo = MeshGeodesics(mesh)
-    frames = tangent_directions(geo, base_idx, RADIUS)
-    return frames.U, frames.N, frames
-
-
-@pytest.fixture(scope="module")
-def blob_setup(blob, geo_blob):
-    b = sample_bases(geo_blob, RADIUS, rule="fps", seed=0)
-    U, N, S = signs_of(blob, b.base_idx)
-    return b.base_idx, geo_blob.pairwise(b.base_idx), 2.0 * RADIUS, U, N, S
-
-
-def test_tangent_directions_are_unit_tangent_vectors(blob_setup):
-    base, _, _, U, N, _ = blob_setup
-    n = len(base)
-    assert U.shape == (n, n, 3) and N.shape == (n, 3)
-    np.testing.assert_array_equal(U[np.arange(n), np.arange(n)], 0.0)
-    norms = np.linalg.norm(U, axis=2)
-    defined = norms > 0
-    assert defined[~np.eye(n, dtype=bool)].mean() > 0.9
-    np.testing.assert_allclose(norms[defined], 1.0, rtol=1e-9)
-    np.testing.assert_allclose(np.einsum("abx,ax->ab", U, N)[defined], 0.0, atol=1e-9)
-    np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1.0, rtol=1e-9)
-
-
-def test_tangent_directions_are_defined_on_a_coarse_mesh(blob, geo_blob):
-    b = sample_bases(geo_blob, 0.12, rule="fps", seed=0)
-    U = tangent_directions(geo_blob, b.base_idx, 0.12).U
-    defined = np.linalg.norm(U, axis=2) > 0
-    assert defined[~np.eye(b.n, dtype=bool)].mean() > 0.9
-
-
-def test_orientation_signs_are_antisymmetric(blob_setup):
-    S = all_signs(blob_setup[5])
-    np.testing.assert_array_equal(S, -np.swapaxes(S, 1, 2))
-    assert set(np.unique(S)) <= {-1.0, 0.0, 1.0}
-    assert np.mean(S != 0) > 0.5
-
-
-def test_orientation_of_a_mesh_matched_to_itself_is_kept(blob_setup):
-    base, D, cut, _, _, S = blob_setup
-    assert orientation_agreement(S, S, np.arange(len(base)), D, cut) == 1.0
-
-
-@pytest.mark.parametrize("flip_winding", [True, False])
-def test_orientation_of_a_mirrored_copy_is_reversed(blob, blob_setup, flip_winding):
-    base, D, cut, _, _, S = blob_setup
-    V_mirror = blob.vertices * np.array([-1.0, 1.0, 1.0])
-    # flipping the winding keeps the normals outward; left as is, vertex_normals must fix them itself
-    F_mirror = blob.faces[:, ::-1] if flip_winding else blob.faces
-    mirror = load_mesh((V_mirror, F_mirror), name="mirror")
-    N = vertex_normals(V_mirror, F_mirror)
-    assert (np.einsum("ij,ij->i", N, V_mirror - V_mirror.mean(0)) > 0).mean() > 0.95
-    _, _, S_mirror = signs_of(mirror, base)
-    # same vertex indices, so the identity map on the bases is the orientation-reversing mirror isometry
-    score = orientation_agreement(S, S_mirror, np.arange(len(base)), D, cut)
-    assert score == pytest.approx(0.0, abs=0.02)
-
-
-def loop_orientation_agreement(S_src, S_tgt, perm, D, cutoff) -> float:
-    """Over triples (a, b, c) with b and c base neighbours of a and all three matched: the fraction whose turn sign
-    is the same on both sides, among those with a trusted (non-zero) sign on both."""
-    n = len(perm)
-    agree = total = 0
-    for a, b, c in itertools.product(range(n), repeat=3):
-        if a in (b, c) or D[a, b] > cutoff or D[a, c] > cutoff or min(perm[a], perm[b], perm[c]) < 0:
-            continue
-        s, t = S_src[a, b, c], S_tgt[perm[a], perm[b], perm[c]]
-        if s != 0 and t != 0:
-            total += 1
-            agree += s == t
-    return agree / total if total else float("nan")
-
-
-def test_orientation_agreement_equals_a_loop(blob, blob_setup):
-    base, D, cut, _, _, S = blob_setup
-    rng = np.random.default_rng(0)
-    n = len(base)
-    perm = np.arange(n)
-    for a, b in rng.choice(n, (3, 2), replace=False):  # a few wrong matches
-        perm[a], perm[b] = perm[b], perm[a]
-    perm[rng.choice(n, 3, replace=False)] = -1
-    perm[4] = perm[5]  # and a shared target
-    score = orientation_agreement(S, S, perm, D, cut)
-    assert 0.3 < score < 1.0
-    full = all_signs(S)
-    assert score == pytest.approx(loop_orientation_agreement(full, full, perm, D, cut), rel=1e-12)
-
-
-def test_orientation_skips_unmatched_bases(blob_setup):
-    base, D, cut, _, _, S = blob_setup
-    perm = np.arange(len(base))
-    perm[::3] = -1
-    assert orientation_agreement(S, S, perm, D, cut) == 1.0
-    assert np.isnan(orientation_agreement(S, S, -np.ones(len(base), int), D, cut))

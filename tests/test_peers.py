@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
 
-from isojax import ConfigError, MeshGeodesics, d_iso, load_mesh, oracle_perm, peers, sample_bases
+from isojax import ConfigError, MeshGeodesics, d_iso, load_mesh, sample_bases
 from isojax.demo import make_demo_pair
+from isojax.eval import peers
+from isojax.eval.metrics import oracle_perm
 
 
 def point_metric(n: int, seed: int) -> np.ndarray:
@@ -129,24 +131,24 @@ def shuffled_self(demo):
     order = rng.permutation(len(V))  # target vertex a is source vertex order[a]
     inv = np.argsort(order)
     src, tgt = load_mesh((V, F)), load_mesh((V[order], inv[F]))
-    base_src = sample_bases(MeshGeodesics(src), 0.1, seed=0).base_idx
-    base_tgt = inv[base_src][rng.permutation(len(base_src))]
+    base_idx_src = sample_bases(MeshGeodesics(src), 0.1, seed=0).base_idx
+    base_idx_tgt = inv[base_idx_src][rng.permutation(len(base_idx_src))]
     where = np.full(len(V), -1)
-    where[base_tgt] = np.arange(len(base_tgt))
-    truth = where[inv[base_src]]  # the target base that is source base i's own vertex
-    rows = MeshGeodesics(tgt).normalized_rows(base_tgt)
-    return src, tgt, base_src, base_tgt, rows, truth, inv
+    where[base_idx_tgt] = np.arange(len(base_idx_tgt))
+    truth = where[inv[base_idx_src]]  # the target base that is source base i's own vertex
+    rows = MeshGeodesics(tgt).normalized_rows(base_idx_tgt)
+    return src, tgt, base_idx_src, base_idx_tgt, rows, truth, inv
 
 
 @pytest.mark.parametrize("kw", [FAST, {}], ids=["small", "defaults"])
 def test_zoomout_maps_source_to_target_on_a_shuffled_copy(shuffled_self, kw):
     pytest.importorskip("pyFM")
-    src, tgt, base_src, base_tgt, rows, truth, inv = shuffled_self
-    res = peers.zoomout(src, tgt, base_src, base_tgt, rows, **kw)
+    src, tgt, base_idx_src, base_idx_tgt, rows, truth, inv = shuffled_self
+    res = peers.zoomout(src, tgt, base_idx_src, base_idx_tgt, rows, **kw)
     # Direction: images are target vertices inv[s] of source vertex s (the reverse map would give order[s]).
-    assert np.mean(res.info["images"] == inv[base_src]) >= 0.9
+    assert np.mean(res.info["images"] == inv[base_idx_src]) >= 0.9
     assert np.mean(res.perm == truth) >= 0.9
-    assert res.perm.dtype == np.int64 and np.all((res.perm >= 0) & (res.perm < len(base_tgt)))
+    assert res.perm.dtype == np.int64 and np.all((res.perm >= 0) & (res.perm < len(base_idx_tgt)))
     assert res.info["n_distinct"] == len(np.unique(res.perm))
 
 
@@ -155,31 +157,32 @@ def test_zoomout_on_a_bent_pose(demo):
     F = demo.faces
     src, tgt = load_mesh((demo.source_vertices, F)), load_mesh((demo.target_vertices, F))  # identity ground truth
     geo_t = MeshGeodesics(tgt)
-    base_src = sample_bases(MeshGeodesics(src), 0.1, seed=0).base_idx
-    base_tgt = sample_bases(geo_t, 0.1, seed=1).base_idx
-    rows = geo_t.normalized_rows(base_tgt)
+    base_idx_src = sample_bases(MeshGeodesics(src), 0.1, seed=0).base_idx
+    base_idx_tgt = sample_bases(geo_t, 0.1, seed=1).base_idx
+    rows = geo_t.normalized_rows(base_idx_tgt)
     res = peers.run_peer(
-        "zoomout", mesh_src=src, mesh_tgt=tgt, base_src=base_src, base_tgt=base_tgt, tgt_rows=rows, **FAST
+        "zoomout", mesh_src=src, mesh_tgt=tgt, base_idx_src=base_idx_src, base_idx_tgt=base_idx_tgt, tgt_rows=rows,
+        **FAST,
     )
-    oracle = np.asarray(oracle_perm(rows[:, base_src].T))  # the target base nearest each true image
+    oracle = np.asarray(oracle_perm(rows[:, base_idx_src].T))  # the target base nearest each true image
     assert np.mean(res.perm == oracle) >= 0.8
-    err = geo_t.normalized_rows(base_src)[np.arange(len(base_src)), res.info["images"]]
+    err = geo_t.normalized_rows(base_idx_src)[np.arange(len(base_idx_src)), res.info["images"]]
     assert np.median(err) < 0.02
 
 
 def test_zoomout_rejects_bad_inputs(shuffled_self):
     pytest.importorskip("pyFM")
-    src, tgt, base_src, base_tgt, rows, _, _ = shuffled_self
+    src, tgt, base_idx_src, base_idx_tgt, rows, _, _ = shuffled_self
     with pytest.raises(ConfigError, match="D_tgt_rows"):
-        peers.zoomout(src, tgt, base_src, base_tgt, rows[:, :10])
+        peers.zoomout(src, tgt, base_idx_src, base_idx_tgt, rows[:, :10])
     with pytest.raises(ConfigError, match="multiple of step"):
-        peers.zoomout(src, tgt, base_src, base_tgt, rows, k_init=20, k_final=41, step=2)
-    with pytest.raises(ConfigError, match="base_src"):
-        peers.zoomout(src, tgt, np.array([src.n_vertices]), base_tgt, rows)
+        peers.zoomout(src, tgt, base_idx_src, base_idx_tgt, rows, k_init=20, k_final=41, step=2)
+    with pytest.raises(ConfigError, match="base_idx_src"):
+        peers.zoomout(src, tgt, np.array([src.n_vertices]), base_idx_tgt, rows)
     with pytest.raises(ConfigError, match="descriptor"):
-        peers.zoomout(src, tgt, base_src, base_tgt, rows, descriptor="SHOT")
+        peers.zoomout(src, tgt, base_idx_src, base_idx_tgt, rows, descriptor="SHOT")
     with pytest.raises(ConfigError, match="mesh_src"):
-        peers.zoomout(object(), tgt, base_src, base_tgt, rows)
+        peers.zoomout(object(), tgt, base_idx_src, base_idx_tgt, rows)
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -198,7 +201,7 @@ def test_run_peer_dispatches_and_checks_inputs():
         peers.run_peer("sinkhorn", D_src=D, D_tgt=D_tgt)
     with pytest.raises(ConfigError, match="needs D_tgt"):
         peers.run_peer("gw", D_src=D)
-    with pytest.raises(ConfigError, match="needs mesh_src, mesh_tgt, base_src, base_tgt, tgt_rows"):
+    with pytest.raises(ConfigError, match="needs mesh_src, mesh_tgt, base_idx_src, base_idx_tgt, tgt_rows"):
         peers.run_peer("zoomout", D_src=D, D_tgt=D_tgt)
 
 

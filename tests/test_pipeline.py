@@ -3,19 +3,19 @@ determinism, and the result's bookkeeping."""
 
 from __future__ import annotations
 
-import os
-from pathlib import Path
+import json
+import multiprocessing
 
 import jax
 import numpy as np
 import pytest
 
 import isojax
+from isojax.assignment import linear_assignment
+from isojax.batch import pad_pair, refine_stage, spectral_stage
 from isojax.demo import make_demo_pair
-from isojax.pipeline import _pad, refine_stage, spectral_stage
-from isojax.protocol import shuffle_and_move
-
-DATA = Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+from isojax.eval.protocol import shuffle_and_move
+from isojax.mesh import inverse_permutation
 
 
 @pytest.fixture(scope="module")
@@ -30,8 +30,7 @@ def self_match(mesh, radius, seed=0):
     moved = shuffle_and_move(mesh, seed=seed)
     geo = isojax.MeshGeodesics(mesh)
     src_bases = isojax.sample_bases(geo, radius, seed=seed).base_idx
-    inv = np.empty_like(moved.order)
-    inv[moved.order] = np.arange(len(inv))
+    inv = inverse_permutation(moved.order)
     rng = np.random.default_rng(seed)
     tgt_bases = inv[src_bases][rng.permutation(len(src_bases))]  # target bases listed in another order too
     res = isojax.match(mesh, moved.mesh, isojax.MatchConfig(radius=radius), bases=(src_bases, tgt_bases))
@@ -49,13 +48,13 @@ def test_asymmetric_shape_matched_to_its_shuffled_moved_copy_exactly(demo):
     assert res.d_iso == pytest.approx(0.0, abs=1e-5) and res.orientation > 0.99
 
 
-@pytest.mark.skipif(not (DATA / "jump" / "1.obj").is_file(), reason="../shared/data not found: real-mesh test skipped")
+@pytest.mark.slow
 @pytest.mark.parametrize("path", ["jump/1.obj", "tosca_isometric_5k_bcicp/vtx_5k/wolf0.off"])
-def test_real_mesh_matched_to_its_shuffled_moved_copy(path):
+def test_real_mesh_matched_to_its_shuffled_moved_copy(data_dir, path):
     # A human or a wolf is only nearly symmetric: the distances of its left/right mirror map are not exactly those of
     # the identity, so the identity (D_iso = 0) is the unique exact isometry, and it must be found. The check "up to
     # intrinsic symmetry" is therefore: D_iso = 0, and then every base is on its own copy.
-    res, expected = self_match(isojax.load_mesh(DATA / path), 0.1, seed=1)
+    res, expected = self_match(isojax.load_mesh(data_dir / path), 0.1, seed=1)
     assert res.d_iso == pytest.approx(0.0, abs=1e-5)
     assert np.mean(res.perm == expected) == 1.0
 
@@ -67,9 +66,8 @@ def test_match_is_deterministic_and_independent_of_vertex_order_given_the_bases(
     assert a.d_iso == b.d_iso and a.ground_truth == b.ground_truth
     # The same bases on a shuffled, moved target give the same map, vertex for vertex.
     moved = shuffle_and_move(demo[1], seed=5)
-    inv = np.empty_like(moved.order)
-    inv[moved.order] = np.arange(len(inv))
-    c = isojax.match(demo[0], moved.mesh, bases=(a.source_bases, inv[a.target_bases]))
+    inv = inverse_permutation(moved.order)
+    c = isojax.match(demo[0], moved.mesh, bases=(a.base_idx_src, inv[a.base_idx_tgt]))
     np.testing.assert_array_equal(c.perm, a.perm)
     assert c.d_iso == pytest.approx(a.d_iso, rel=1e-5)
 
@@ -78,25 +76,65 @@ def test_result_bookkeeping(demo):
     res = isojax.match(demo[0], demo[1], isojax.MatchConfig(radius=0.12), ground_truth="identity")
     m = res.matches
     assert m.shape[1] == 2 and len(m) == np.sum(res.perm >= 0)
-    np.testing.assert_array_equal(m[:, 0], res.source_bases[res.perm >= 0])
-    assert set(res.unmatched_source.tolist()) == set(res.source_bases[res.perm < 0].tolist())
-    assert abs(len(res.source_bases) - len(res.target_bases)) == len(res.unmatched_source) or \
-        len(res.source_bases) <= len(res.target_bases)
+    np.testing.assert_array_equal(m[:, 0], res.base_idx_src[res.perm >= 0])
+    assert set(res.unmatched_source.tolist()) == set(res.base_idx_src[res.perm < 0].tolist())
+    # The Hungarian leaves exactly the surplus unmatched, and the greedy never matches an unmatched source.
+    n, m_ = len(res.base_idx_src), len(res.base_idx_tgt)
+    assert len(res.unmatched_source) == max(n - m_, 0)
     assert np.all(np.diff(res.d_iso_trace) <= 1e-6) and res.d_iso_trace[-1] == pytest.approx(res.d_iso, rel=1e-6)
+    assert len(res.d_iso_trace) == res.n_sweeps + 1
     g = res.ground_truth
-    assert g["d_ground_floor"] <= g["d_ground"] + 1e-9 and g["n_scored"] == np.sum(res.perm >= 0)
+    assert g["d_ground_floor"] > 0 and g["n_scored"] == np.sum(res.perm >= 0)
+    targets = res.perm[res.perm >= 0]
+    assert res.n_shared_targets == sum(np.sum(targets == t) > 1 for t in np.unique(targets))
     d = res.to_dict()
-    for key in ("source_bases", "target_bases", "matches", "unmatched_source", "radius", "d_iso_initial", "d_iso",
-                "v_iso_max", "timings", "d_ground", "v_ground_max", "d_ground_floor"):
+    for key in ("base_idx_src", "base_idx_tgt", "matches", "unmatched_source", "radius", "d_iso_initial", "d_iso",
+                "v_iso_max", "timings", "d_ground", "v_ground_max", "d_ground_floor", "n_shared_targets"):
         assert key in d
+    assert d["d_iso"] == pytest.approx(res.d_iso / res.radius)  # the report is in units of r
+    assert d["d_ground"] == pytest.approx(g["d_ground"] / res.radius)
     assert set(d["timings"]) >= {"load", "sampling", "base_geodesics", "spectral", "assignment", "greedy", "total"}
+
+
+def test_a_report_reads_back_into_the_same_result(tmp_path, demo):
+    res = isojax.match(demo[0], demo[1], isojax.MatchConfig(flips="orientation"), ground_truth="identity")
+    path = tmp_path / "out.json"
+    from isojax._files import json_text
+
+    path.write_text(json_text(res.to_dict()))
+    back = isojax.load_result(path)
+    for name in ("base_idx_src", "base_idx_tgt", "perm", "perm_initial", "d_iso_trace", "signs"):
+        np.testing.assert_allclose(getattr(back, name), getattr(res, name), rtol=1e-12)
+    for name in ("radius", "d_iso", "d_iso_initial", "v_iso_max", "n_sweeps", "chosen", "orientation"):
+        assert getattr(back, name) == pytest.approx(getattr(res, name), rel=1e-12)
+    assert back.config == res.config and back.ground_truth["d_ground"] == pytest.approx(res.ground_truth["d_ground"])
+    np.testing.assert_array_equal(back.matches, res.matches)
+    a, b = res.to_dict(), back.to_dict()
+    assert a.keys() == b.keys()
+    for key in ("d_iso", "d_ground", "d_ground_floor", "candidates", "matches", "n_shared_targets"):
+        assert json.dumps(a[key]) == json.dumps(b[key]), key
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(isojax.IsojaxError, match="not an isojax match report"):
+        isojax.load_result(tmp_path / "bad.json")
+
+
+def test_a_second_call_of_the_same_shapes_compiles_nothing(demo):
+    isojax.match(demo[0], demo[1])
+    again = isojax.match(demo[0], demo[1])
+    assert "compile" not in again.timings  # compilation is booked apart, and none happened
+
+
+def test_match_starts_no_process(demo):
+    before = set(multiprocessing.active_children())
+    isojax.match(demo[0], demo[1])
+    assert set(multiprocessing.active_children()) == before
 
 
 def test_every_option_runs(demo):
     base = isojax.match(demo[0], demo[1])
     for cfg in (isojax.MatchConfig(greedy="batched"), isojax.MatchConfig(moves="swap"),
-                isojax.MatchConfig(greedy="off"), isojax.MatchConfig(cost="l2+curvature"),
-                isojax.MatchConfig(assignment="jax"), isojax.MatchConfig(flips="orientation"),
+                isojax.MatchConfig(greedy="off"), isojax.MatchConfig(assignment_cost="l2+curvature"),
+                isojax.MatchConfig(assignment_solver="jax"), isojax.MatchConfig(flips="orientation"),
                 isojax.MatchConfig(sampling="fps"), isojax.MatchConfig(n_bases=30)):
         r = isojax.match(demo[0], demo[1], cfg)
         assert r.d_iso <= r.d_iso_initial + 1e-6, cfg
@@ -105,7 +143,7 @@ def test_every_option_runs(demo):
             assert len(np.unique(p)) == len(p)  # injective
         if cfg.greedy == "off":
             assert r.d_iso == r.d_iso_initial and r.n_sweeps == 0
-        if cfg.assignment == "jax":  # optax's Hungarian gives scipy's matching
+        if cfg.assignment_solver == "jax":  # optax's Hungarian gives scipy's matching
             np.testing.assert_array_equal(r.perm_initial, base.perm_initial)
         if cfg.flips == "orientation":
             assert len(r.candidates) == 4 and r.candidates[0]["score"] <= r.candidates[1]["score"]
@@ -116,51 +154,25 @@ def test_every_option_runs(demo):
 def test_fused_stages_under_vmap_equal_single_calls(demo):
     # Two pairs of different sizes, padded to one size: vmap over the pair axis gives each pair's own results.
     geo = [isojax.MeshGeodesics(m) for m in demo]
-    pairs = []
+    pairs, radii = [], []
     for r in (0.12, 0.16):
         bs = isojax.sample_bases(geo[0], r, seed=0).base_idx
         bt = isojax.sample_bases(geo[1], r, seed=1).base_idx
-        pairs.append((geo[0].pairwise(bs), geo[1].pairwise(bt), r))
-    P = 48
-    dt = jax.dtypes.canonicalize_dtype(np.float64)
-    Ds = np.stack([_pad(p[0], (P, P), dt) for p in pairs])
-    Dt = np.stack([_pad(p[1], (P, P), dt) for p in pairs])
-    ms = np.stack([np.arange(P) < len(p[0]) for p in pairs])
-    mt = np.stack([np.arange(P) < len(p[1]) for p in pairs])
-    cands, scores, C, _ = jax.vmap(spectral_stage)(Ds, Dt, ms, mt)
-    perm0 = np.stack([isojax.linear_assignment(np.asarray(C[i, 0]), ms[i], mt[i]) for i in range(2)])[:, None]
-    perm0 = perm0.astype(np.int32)
-    radii = np.array([p[2] for p in pairs], dt)
-    g, iso, _ = jax.vmap(lambda a, b, p, x, y, r: refine_stage(a, b, p, x, y, radius=r))(Ds, Dt, perm0, ms, mt, radii)
-    for i in range(2):
-        c1, s1, C1, _ = spectral_stage(Ds[i], Dt[i], ms[i], mt[i])
-        np.testing.assert_array_equal(np.asarray(cands[i]), np.asarray(c1))
-        np.testing.assert_allclose(np.asarray(scores[i]), np.asarray(s1), rtol=1e-5)
-        g1, iso1, _ = refine_stage(Ds[i], Dt[i], perm0[i], ms[i], mt[i], radius=radii[i])
-        np.testing.assert_array_equal(np.asarray(g.perm[i]), np.asarray(g1.perm))
-        np.testing.assert_allclose(np.asarray(iso.d_iso[i]), np.asarray(iso1.d_iso), rtol=1e-5)
-
-
-def test_files_read_by_a_helper_process_equal_direct_loading(tmp_path, demo):
-    import time
-
-    from isojax._pool import POOL
-
-    if POOL.n == 0:
-        pytest.skip("no helper processes on this machine (one CPU, or ISOJAX_DIJKSTRA_WORKERS=0)")
-    a, b = tmp_path / "a.off", tmp_path / "b.obj"
-    for path, m in ((a, demo[0]), (b, demo[1])):
-        m.to_trimesh().export(path)
-    POOL.start()
-    deadline = time.perf_counter() + 20
-    while not POOL.available() and time.perf_counter() < deadline:
-        time.sleep(0.05)
-    geo_a, geo_b = isojax.prepare(a, b)  # b parsed by the helper
-    direct = isojax.load_mesh(b)
-    np.testing.assert_array_equal(geo_b.mesh.vertices, direct.vertices)
-    np.testing.assert_array_equal(geo_b.mesh.faces, direct.faces)
-    assert geo_b.mesh.name == direct.name
-    bad = tmp_path / "bad.off"
-    bad.write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n")  # truncated: the helper declines, the error comes from here
-    with pytest.raises(isojax.MeshFileError, match="bad.off"):
-        isojax.prepare(a, bad)
+        pairs.append(pad_pair(geo[0].pairwise(bs), geo[1].pairwise(bt), size=48))
+        radii.append(2 * r)
+    batch = jax.tree_util.tree_map(lambda *xs: np.stack(xs), *[p[:4] for p in pairs])
+    spec = jax.vmap(spectral_stage)(*batch)
+    perm0 = np.stack([linear_assignment(np.asarray(spec.cost[i, 0]), p.mask_src, p.mask_tgt)
+                      for i, p in enumerate(pairs)])[:, None].astype(np.int32)
+    cutoffs = np.array(radii, pairs[0].D_src.dtype)
+    Ds, Dt, ms, mt = batch
+    out = jax.vmap(lambda a, b, p, x, y, c: refine_stage(a, b, p, x, y, neighbor_cutoff=c))(Ds, Dt, perm0, ms, mt,
+                                                                                           cutoffs)
+    for i, p in enumerate(pairs):
+        one = spectral_stage(*p[:4])
+        np.testing.assert_array_equal(np.asarray(spec.patterns[i]), np.asarray(one.patterns))
+        np.testing.assert_allclose(np.asarray(spec.scores[i]), np.asarray(one.scores), rtol=1e-5)
+        single = refine_stage(p.D_src, p.D_tgt, perm0[i], p.mask_src, p.mask_tgt, neighbor_cutoff=cutoffs[i])
+        np.testing.assert_array_equal(np.asarray(out.perm[i]), np.asarray(single.perm))
+        np.testing.assert_allclose(np.asarray(out.d_iso[i]), np.asarray(single.d_iso), rtol=1e-5)
+        assert out.perm.shape == (2, 1, 48)  # pair axis, candidate axis, padded bases

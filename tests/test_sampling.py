@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from isojax import ConfigError, MeshGeodesics, bases_for_count, load_mesh, sample_bases
+from isojax import ConfigError, MeshGeodesics, load_mesh, sample_bases
+from isojax.sampling import bases_for_count
 
 RULES = ["random", "lowest", "fps"]
 RADIUS = 0.15

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
 
-from isojax import align_signs, sign_flip_scores, sign_patterns
+from isojax import align_signs
+from isojax.signflip import sign_flip_scores, sign_patterns
 
 
 def loop_scores(S: np.ndarray, T: np.ndarray) -> dict[tuple, float]:

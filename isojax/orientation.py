@@ -1,102 +1,22 @@
-"""Stage 8: measures of a base map against ground truth (Eq. 3-4), the floor, and orientation (flip) checks.
+"""Orientation: does a map keep the surface's handedness? (a left/right mirror flip reverses it).
 
-All distances are normalised by the target's maximum geodesic distance; the pipeline reports them in units of r, as
-Table 1 does. The floor is what any base-to-base map could reach: the mean distance from each source base's true image
-to the nearest target base. The jnp functions are pure, so they also run under `jax.vmap` over padded pairs.
+Local frames at the bases (a normal and geodesic tangent directions toward other bases) give each neighboring triple
+of bases a turning sign; a map keeps orientation where the signs of a triple and of its image agree. The pipeline uses
+the agreement to choose among sign-pattern candidates (``flips="orientation"``); the evaluation reports it for any map.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 __all__ = [
-    "GroundTruthMeasures",
-    "ground_truth_measures",
-    "oracle_perm",
-    "princeton_curve",
     "vertex_normals",
     "Frames",
     "tangent_directions",
     "orientation_signs",
-    "neighbour_triples",
+    "neighbor_triples",
     "orientation_agreement",
 ]
-
-
-class GroundTruthMeasures(NamedTuple):
-    """Ground-truth errors of one map (normalised units; divide by r for Table 1's units).
-
-    Attributes:
-      d_ground: Eq. (3), mean over scored sources of d(true image of s_i, matched t_j).
-      v_ground: ``[n]`` Eq. (4) per source (0 where not scored).
-      v_ground_max: v_ground*, the worst match.
-      floor: mean over the same sources of the distance from the true image to the NEAREST target base.
-      n_scored: sources scored: matched, real, and with a true image.
-    """
-
-    d_ground: jax.Array
-    v_ground: jax.Array
-    v_ground_max: jax.Array
-    floor: jax.Array
-    n_scored: jax.Array
-
-
-@jax.jit
-def ground_truth_measures(G: jax.Array, perm: jax.Array, scored: jax.Array | None = None,
-                          mask_tgt: jax.Array | None = None) -> GroundTruthMeasures:
-    """D_ground, v_ground*, and the floor of a map (Eq. 3-4).
-
-    Args:
-      G: ``[n, m]`` normalised target geodesic distance from the true image of source base i to target base j.
-      perm: ``[n]`` matched target base per source, -1 for none.
-      scored: ``[n]`` bool, sources that have a true image (and are not padding); default all.
-      mask_tgt: ``[m]`` bool, real target bases.
-
-    Returns:
-      `GroundTruthMeasures`. The floor never exceeds D_ground: each matched distance is at least the nearest one.
-    """
-    n, m = G.shape
-    sc = jnp.ones(n, bool) if scored is None else scored
-    mt = jnp.ones(m, bool) if mask_tgt is None else mask_tgt
-    w = sc & (perm >= 0)
-    err = jnp.where(w, G[jnp.arange(n), jnp.maximum(perm, 0)], 0.0)
-    nearest = jnp.min(jnp.where(mt[None, :], G, jnp.inf), axis=1)
-    c = jnp.maximum(jnp.sum(w), 1).astype(G.dtype)
-    return GroundTruthMeasures(
-        d_ground=jnp.sum(err) / c,
-        v_ground=err,
-        v_ground_max=jnp.max(err),
-        floor=jnp.sum(jnp.where(w, nearest, 0.0)) / c,
-        n_scored=jnp.sum(w),
-    )
-
-
-@jax.jit
-def oracle_perm(G: jax.Array, mask_tgt: jax.Array | None = None) -> jax.Array:
-    """``[n]`` the ground-truth base map: each source base to the target base nearest its true image."""
-    mt = jnp.ones(G.shape[1], bool) if mask_tgt is None else mask_tgt
-    return jnp.argmin(jnp.where(mt[None, :], G, jnp.inf), axis=1).astype(jnp.int32)
-
-
-def princeton_curve(errors, thresholds=None) -> tuple[np.ndarray, np.ndarray]:
-    """The Princeton protocol (Kim et al. 2011): fraction of matches with error <= each threshold.
-
-    Args:
-      errors: ``[s]`` geodesic errors normalised by sqrt(target area).
-      thresholds: ``[t]``, default 0, 0.01, ..., 0.25.
-
-    Returns:
-      ``(thresholds, fractions)``, the curve; non-decreasing, 1 once the threshold passes the largest error.
-    """
-    t = np.linspace(0.0, 0.25, 26) if thresholds is None else np.asarray(thresholds, dtype=np.float64)
-    e = np.sort(np.asarray(errors, dtype=np.float64))
-    if e.size == 0:
-        return t, np.zeros_like(t)
-    return t, np.searchsorted(e, t, side="right") / e.size
 
 
 def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -185,13 +105,13 @@ def orientation_signs(frames: Frames, a, b, c, min_sin: float = 0.2) -> np.ndarr
     return np.where(np.abs(s) >= min_sin, np.sign(s), 0.0)
 
 
-def neighbour_triples(D: np.ndarray, cutoff: float) -> np.ndarray:
-    """``[t, 3]`` triples (a, b, c), b != c both base neighbours of a (within ``cutoff``), every ordered pair."""
+def neighbor_triples(D: np.ndarray, cutoff: float) -> np.ndarray:
+    """``[t, 3]`` triples (a, b, c), b != c both base neighbors of a (within ``cutoff``), every ordered pair."""
     A = (np.asarray(D) <= cutoff) & ~np.eye(len(D), dtype=bool)
-    rows, cols = np.nonzero(A)  # row-major: each base's neighbours are contiguous
+    rows, cols = np.nonzero(A)  # row-major: each base's neighbors are contiguous
     deg = np.bincount(rows, minlength=len(A))
     start = np.cumsum(deg) - deg
-    rep = deg[rows]  # edge (a, b) pairs with each of a's deg[a] neighbours c
+    rep = deg[rows]  # edge (a, b) pairs with each of a's deg[a] neighbors c
     a, b = np.repeat(rows, rep), np.repeat(cols, rep)
     offset = np.arange(rep.sum()) - np.repeat(np.cumsum(rep) - rep, rep)
     c = cols[np.repeat(start[rows], rep) + offset]
@@ -200,7 +120,7 @@ def neighbour_triples(D: np.ndarray, cutoff: float) -> np.ndarray:
 
 
 def orientation_agreement(frames_src: Frames, frames_tgt: Frames, perm, D_src, cutoff, triples=None) -> float:
-    """Fraction of local orientations the map keeps, over triples (a, b, c) with b, c base neighbours of a.
+    """Fraction of local orientations the map keeps, over triples (a, b, c) with b, c base neighbors of a.
 
     A correct map keeps nearly all of them (near 1); a whole-body left/right flip is an orientation-reversing
     isometry and reverses nearly all (near 0). Triples with an unmatched base, or whose sign is untrusted on either
@@ -210,11 +130,11 @@ def orientation_agreement(frames_src: Frames, frames_tgt: Frames, perm, D_src, c
     Args:
       frames_src: `Frames` of the source bases; frames_tgt: of the target bases.
       perm: ``[n]`` matched target base per source base, -1 for none.
-      D_src: ``[n, n]`` normalised source base distances; cutoff: neighbour radius (2r).
-      triples: `neighbour_triples` ``(D_src, cutoff)``, if already computed (several maps of one pair).
+      D_src: ``[n, n]`` normalised source base distances; cutoff: neighbor radius (2r).
+      triples: `neighbor_triples` ``(D_src, cutoff)``, if already computed (several maps of one pair).
     """
     perm = np.asarray(perm)
-    tri = neighbour_triples(D_src, cutoff) if triples is None else triples
+    tri = neighbor_triples(D_src, cutoff) if triples is None else triples
     img = perm[tri]
     ok = np.all(img >= 0, axis=1)
     tri, img = tri[ok], img[ok]

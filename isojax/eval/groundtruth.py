@@ -12,7 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import GroundTruthError
+from ..errors import GroundTruthError
+from ..mesh import inverse_permutation
 
 __all__ = ["VertexMap", "identity_map", "load_pairs_file", "load_vts_pair", "read_vts", "parse_ground_truth",
            "in_loaded_indices", "true_images", "truth_distances"]
@@ -27,9 +28,7 @@ class VertexMap(NamedTuple):
 
     def permuted_target(self, order: np.ndarray) -> VertexMap:
         """The same map after the target's vertices were reordered: new vertex ``a`` is old vertex ``order[a]``."""
-        inv = np.empty_like(order)
-        inv[order] = np.arange(len(order))
-        return VertexMap(self.src, inv[self.tgt], self.description + " (target shuffled)")
+        return VertexMap(self.src, inverse_permutation(order)[self.tgt], self.description + " (target shuffled)")
 
 
 def identity_map(n_vertices: int) -> VertexMap:
@@ -143,25 +142,21 @@ def in_loaded_indices(gt: VertexMap, mesh_src, mesh_tgt) -> VertexMap:
     """Re-index a file-order map onto the loaded meshes (which may have dropped small components); pairs on dropped
     vertices are left out."""
 
-    def remap(idx, mesh):
-        lookup = np.full(mesh.n_input_vertices, -1, dtype=np.int64)
-        lookup[mesh.vertex_index] = np.arange(mesh.n_vertices)
-        return lookup[idx]
-
-    s, t = remap(gt.src, mesh_src), remap(gt.tgt, mesh_tgt)
+    s = mesh_src.from_file_index(gt.src, what="ground-truth vertex", dropped="-1")
+    t = mesh_tgt.from_file_index(gt.tgt, what="ground-truth vertex", dropped="-1")
     keep = (s >= 0) & (t >= 0)
     if not keep.any():
         raise GroundTruthError(f"{gt.description}: no ground-truth pair lies on the kept components of both meshes")
     return VertexMap(s[keep], t[keep], gt.description)
 
 
-def truth_distances(spec, geo_src, geo_tgt, src_base_idx, tgt_base_idx) -> tuple[np.ndarray, np.ndarray, str]:
+def truth_distances(spec, geo_src, geo_tgt, base_idx_src, base_idx_tgt) -> tuple[np.ndarray, np.ndarray, str]:
     """Distances from each source base's true image to every target base: what every ground-truth measure needs.
 
     Args:
       spec: anything `parse_ground_truth` takes, in the input files' vertex order.
       geo_src, geo_tgt: the shapes' `MeshGeodesics`.
-      src_base_idx, tgt_base_idx: ``[n]``, ``[m]`` base vertices (loaded-mesh indices).
+      base_idx_src, base_idx_tgt: ``[n]``, ``[m]`` base vertices (loaded-mesh indices).
 
     Returns:
       ``(G, reach, description)``: ``[n, m]`` normalised target distances (float64), ``[n]`` normalised distance from
@@ -169,6 +164,6 @@ def truth_distances(spec, geo_src, geo_tgt, src_base_idx, tgt_base_idx) -> tuple
     """
     gt = parse_ground_truth(spec, geo_src.mesh.n_input_vertices, geo_tgt.mesh.n_input_vertices)
     gt = in_loaded_indices(gt, geo_src.mesh, geo_tgt.mesh)
-    images, reach = true_images(gt, geo_src, src_base_idx)
-    G = geo_tgt.rows(tgt_base_idx)[:, images].T / geo_tgt.diameter
+    images, reach = true_images(gt, geo_src, base_idx_src)
+    G = geo_tgt.rows(base_idx_tgt)[:, images].T / geo_tgt.diameter
     return G, reach, gt.description

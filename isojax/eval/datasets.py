@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import ConfigError, GroundTruthError
+from ..errors import ConfigError, GroundTruthError
 from .groundtruth import VertexMap, load_vts_pair
 
 __all__ = ["Pair", "Dataset", "open_dataset", "MESH_SUFFIXES"]

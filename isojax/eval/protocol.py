@@ -7,20 +7,12 @@ ground-truth map is permuted with the vertices so scores stay exact.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from ..mesh import Mesh, inverse_permutation, load_mesh
 from .groundtruth import VertexMap
-from .mesh import Mesh, load_mesh
 
-__all__ = ["random_rotation", "shuffle_and_move", "ShuffledTarget"]
-
-
-def random_rotation(rng: np.random.Generator) -> np.ndarray:
-    """``[3, 3]`` uniformly random rotation (QR of a Gaussian matrix, signs fixed, det +1)."""
-    Q, R = np.linalg.qr(rng.normal(size=(3, 3)))
-    Q = Q * np.sign(np.diag(R))[None, :]
-    if np.linalg.det(Q) < 0:
-        Q[:, 0] = -Q[:, 0]
-    return Q
+__all__ = ["shuffle_and_move", "ShuffledTarget"]
 
 
 class ShuffledTarget:
@@ -55,9 +47,8 @@ def shuffle_and_move(target, *, seed: int = 0, shuffle: bool = True, move: bool 
     rng = np.random.default_rng(seed)
     nv = mesh.n_vertices
     order = rng.permutation(nv) if shuffle else np.arange(nv)
-    inv = np.empty(nv, dtype=np.int64)
-    inv[order] = np.arange(nv)
-    R = random_rotation(rng) if move else np.eye(3)
+    inv = inverse_permutation(order)
+    R = Rotation.random(random_state=rng).as_matrix() if move else np.eye(3)
     t = rng.normal(size=3) * float(np.ptp(mesh.vertices, axis=0).max()) if move else np.zeros(3)
     V = mesh.vertices[order] @ R.T + t
     F = inv[mesh.faces]

@@ -1,8 +1,9 @@
 """Peer methods, run on the same inputs as isojax for comparison: Gromov-Wasserstein (POT) and ZoomOut (pyFM).
 
 Each takes what `match` already computed (the normalised base distance matrices, the bases, the meshes) and hands back
-a `PeerResult` whose ``perm`` has the meaning of `MatchResult.perm`, so `d_iso` and `ground_truth_measures` score it
-the same way. POT and pyFM are optional (``pip install "isojax[peers]"``) and imported only when a peer runs.
+a `PeerResult` whose ``perm`` has the meaning of `MatchResult.perm`, so the one scorer
+(`isojax.eval.metrics.score_map`) scores it exactly as it scores isojax. POT and pyFM are optional
+(``pip install "isojax[peers]"``) and imported only when a peer runs.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 __all__ = ["PeerResult", "gromov_wasserstein", "entropic_gromov_wasserstein", "zoomout", "PEERS", "run_peer"]
 
@@ -137,7 +138,7 @@ def entropic_gromov_wasserstein(
       D_src: ``[n, n]`` normalised geodesic distances between source bases (values in [0, 1]).
       D_tgt: ``[m, m]`` the same between target bases.
       epsilon: entropic regularisation. Default 1e-2, for distances normalised to [0, 1]. On six FAUST pairs (25 and
-        100 bases) 5e-3 and 1e-2 reached about the same D_iso, 5e-2 a worse one (the coupling blurs over neighbouring
+        100 bases) 5e-3 and 1e-2 reached about the same D_iso, 5e-2 a worse one (the coupling blurs over neighboring
         bases and the rounding picks among near-ties); at 5e-3 and below POT's inner Sinkhorn (not log-domain) often
         stopped converging on the 25-base problems, at 1e-2 never, and 1e-2 is twice as fast. POT's warnings land in
         ``info["warnings"]``: on real pairs pass a larger epsilon then; on an exact isometric copy the coupling
@@ -212,8 +213,8 @@ def _farthest_points(V: np.ndarray, size: int) -> np.ndarray:
 def zoomout(
     mesh_src,
     mesh_tgt,
-    base_src,
-    base_tgt,
+    base_idx_src,
+    base_idx_tgt,
     D_tgt_rows,
     *,
     k_init: int = 20,
@@ -236,10 +237,10 @@ def zoomout(
 
     Args:
       mesh_src, mesh_tgt: isojax `Mesh` objects (or `MeshGeodesics`, or ``(V, F)`` arrays).
-      base_src: ``[n]`` source base vertices (indices into ``mesh_src``).
-      base_tgt: ``[m]`` target base vertices (indices into ``mesh_tgt``).
+      base_idx_src: ``[n]`` source base vertices (indices into ``mesh_src``).
+      base_idx_tgt: ``[m]`` target base vertices (indices into ``mesh_tgt``).
       D_tgt_rows: ``[m, nv_tgt]`` normalised Dijkstra distances from each target base to every target vertex
-        (`MeshGeodesics.normalized_rows(base_tgt)`).
+        (`MeshGeodesics.normalized_rows(base_idx_tgt)`).
       k_init: size of the initial functional map (20, as in the ZoomOut paper's automatic setting).
       k_final: size after ZoomOut; ``k_final - k_init`` must be a multiple of ``step``. The defaults (20 -> 80 in steps
         of 2 on 2000 samples) took about 2-3 s per FAUST 5k pair on one core and matched 20 -> 80 in steps of 1 on
@@ -274,15 +275,15 @@ def zoomout(
         raise ConfigError(f"zoomout: descriptor={descriptor!r}; pass 'WKS' or 'HKS'")
     Vs, Fs = _vertices_faces(mesh_src, "mesh_src")
     Vt, Ft = _vertices_faces(mesh_tgt, "mesh_tgt")
-    base_src = np.asarray(base_src, dtype=np.int64).reshape(-1)
-    base_tgt = np.asarray(base_tgt, dtype=np.int64).reshape(-1)
+    base_idx_src = np.asarray(base_idx_src, dtype=np.int64).reshape(-1)
+    base_idx_tgt = np.asarray(base_idx_tgt, dtype=np.int64).reshape(-1)
     rows = np.asarray(D_tgt_rows, dtype=np.float64)
-    if rows.shape != (len(base_tgt), len(Vt)):
+    if rows.shape != (len(base_idx_tgt), len(Vt)):
         raise ConfigError(
             f"zoomout: D_tgt_rows has shape {rows.shape}, expected [m, nv_tgt] = "
-            f"[{len(base_tgt)}, {len(Vt)}] (distances from each target base to every target vertex)"
+            f"[{len(base_idx_tgt)}, {len(Vt)}] (distances from each target base to every target vertex)"
         )
-    for name, b, nv in (("base_src", base_src, len(Vs)), ("base_tgt", base_tgt, len(Vt))):
+    for name, b, nv in (("base_idx_src", base_idx_src, len(Vs)), ("base_idx_tgt", base_idx_tgt, len(Vt))):
         if b.size == 0 or b.min() < 0 or b.max() >= nv:
             raise ConfigError(f"zoomout: {name} must be non-empty vertex indices in [0, {nv})")
     k_max = min(len(Vs), len(Vt)) - 1
@@ -311,7 +312,7 @@ def zoomout(
     FM = zoomout_refine(
         model.FM_12, ev_tgt, ev_src, nit=(k_final - k_init) // step, step=step, A2=model.mesh2.A, subsample=sub
     )
-    images = np.asarray(FM_to_p2p(FM, ev_tgt, ev_src[base_src]), dtype=np.int64)
+    images = np.asarray(FM_to_p2p(FM, ev_tgt, ev_src[base_idx_src]), dtype=np.int64)
     t3 = time.perf_counter()
     timings["zoomout"] = t3 - t2
     snap = rows[:, images]  # [m, n]
@@ -339,7 +340,7 @@ PEERS = {"gw": gromov_wasserstein, "entropic-gw": entropic_gromov_wasserstein, "
 _NEEDS = {
     "gw": ("D_src", "D_tgt"),
     "entropic-gw": ("D_src", "D_tgt"),
-    "zoomout": ("mesh_src", "mesh_tgt", "base_src", "base_tgt", "tgt_rows"),
+    "zoomout": ("mesh_src", "mesh_tgt", "base_idx_src", "base_idx_tgt", "tgt_rows"),
 }
 
 
@@ -350,8 +351,8 @@ def run_peer(
     D_tgt=None,
     mesh_src=None,
     mesh_tgt=None,
-    base_src=None,
-    base_tgt=None,
+    base_idx_src=None,
+    base_idx_tgt=None,
     tgt_rows=None,
     **options,
 ) -> PeerResult:
@@ -360,7 +361,8 @@ def run_peer(
     Args:
       name: ``"gw"``, ``"entropic-gw"`` or ``"zoomout"``.
       D_src, D_tgt: ``[n, n]``, ``[m, m]`` normalised base distances (`MatchResult.D_src`, ``.D_tgt``).
-      mesh_src, mesh_tgt: the meshes; base_src, base_tgt: ``[n]``, ``[m]`` base vertices in those meshes' indices.
+      mesh_src, mesh_tgt: the meshes.
+      base_idx_src, base_idx_tgt: ``[n]``, ``[m]`` base vertices in those meshes' indices.
       tgt_rows: ``[m, nv_tgt]`` normalised distances from each target base to every target vertex.
       **options: passed to the peer's function (e.g. ``epsilon=1e-2``, ``k_final=100``).
 
@@ -374,13 +376,13 @@ def run_peer(
         D_tgt=D_tgt,
         mesh_src=mesh_src,
         mesh_tgt=mesh_tgt,
-        base_src=base_src,
-        base_tgt=base_tgt,
+        base_idx_src=base_idx_src,
+        base_idx_tgt=base_idx_tgt,
         tgt_rows=tgt_rows,
     )
     missing = [k for k in _NEEDS[name] if given[k] is None]
     if missing:
         raise ConfigError(f"peer '{name}' needs {', '.join(missing)}; pass them to run_peer")
     if name == "zoomout":
-        return zoomout(mesh_src, mesh_tgt, base_src, base_tgt, tgt_rows, **options)
+        return zoomout(mesh_src, mesh_tgt, base_idx_src, base_idx_tgt, tgt_rows, **options)
     return PEERS[name](D_src, D_tgt, **options)
