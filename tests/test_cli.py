@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -21,7 +20,6 @@ import trimesh
 from isojax.cli import main
 from isojax.demo import make_demo_pair
 
-DATA = Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 RADIUS = "0.2"
 REQUIRED_KEYS = {
     "base_idx_src",
@@ -259,17 +257,13 @@ def test_allow_nonmanifold(pair, files, tmp_path, capsys):
     assert err.startswith("isojax: warning:") and "non-manifold" in err and "Traceback" not in err
 
 
-@pytest.mark.skipif(
-    not (DATA / "dance_geomvideo").is_dir(),
-    reason=f"real meshes not found: no {DATA / 'dance_geomvideo'} (set ISOJAX_DATA)",
-)
-def test_match_real_pair(tmp_path, capsys):
+def test_match_real_pair(tmp_path, capsys, data_dir):
     out_path = tmp_path / "dance.json"
     code, out, _ = run(
         capsys,
         "match",
-        DATA / "dance_geomvideo" / "1.obj",
-        DATA / "dance_geomvideo" / "100.obj",
+        data_dir / "dance_geomvideo" / "1.obj",
+        data_dir / "dance_geomvideo" / "100.obj",
         "-o",
         out_path,
         "--radius",

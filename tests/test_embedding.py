@@ -71,7 +71,7 @@ def test_subspace_solver_agrees_with_eigh(sphere_dist, jax_enable_x64, seed):
     assert_equal_up_to_column_sign(b.coords, ref, atol=1e-7)
 
 
-def test_auto_solver_is_eigh_below_600(sphere_dist):
+def test_auto_solver_is_eigh_below_128(sphere_dist):
     D = jnp.asarray(sphere_dist(30, seed=2), jnp.float32)
     np.testing.assert_array_equal(
         np.asarray(spectral_embedding(D, k=4).coords), np.asarray(spectral_embedding(D, k=4, solver="eigh").coords)
@@ -133,16 +133,16 @@ def test_gaussian_affinity_against_numpy(sphere_dist):
     np.testing.assert_allclose(A, ref, rtol=1e-5, atol=1e-7)
 
 
-def test_second_call_with_same_shapes_does_not_recompile(sphere_dist):
+def test_second_call_with_same_shapes_does_not_recompile(sphere_dist, count_compiles):
     D1 = jnp.asarray(sphere_dist(36, seed=11), jnp.float32)
     D2 = jnp.asarray(sphere_dist(36, seed=12), jnp.float32)
     mask = jnp.ones(36, bool)
     jax.block_until_ready(spectral_embedding(D1, mask, k=5, sigma=1.0))
-    size = spectral_embedding._cache_size()
-    jax.block_until_ready(spectral_embedding(D2, mask, k=5, sigma=0.7))  # new values, sigma is traced
-    assert spectral_embedding._cache_size() == size
-    jax.block_until_ready(spectral_embedding(D2, mask, k=4))  # k is static: a new compilation
-    assert spectral_embedding._cache_size() == size + 1
+    with count_compiles() as same:
+        jax.block_until_ready(spectral_embedding(D2, mask, k=5, sigma=0.7))  # new values, sigma is traced
+    with count_compiles() as new_k:
+        jax.block_until_ready(spectral_embedding(D2, mask, k=4))  # k is static: a new compilation
+    assert same.n == 0 and new_k.n == 1
 
 
 def test_unknown_solver_raises(sphere_dist):

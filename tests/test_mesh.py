@@ -551,14 +551,8 @@ def test_largest_component_vertex_index_maps_back(seed, n_small):
 # A real mesh
 
 
-def data_dir() -> Path:
-    return Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
-
-
-def test_real_mesh_jump():
-    path = data_dir() / "jump" / "1.obj"
-    if not path.is_file():
-        pytest.skip(f"real-mesh data not found at {path} (set ISOJAX_DATA to the shared/data folder)")
+def test_real_mesh_jump(data_dir):
+    path = data_dir / "jump" / "1.obj"
     mesh = load_mesh(path)
     assert mesh.n_vertices == 15830 and mesh.n_faces == 31660
     assert isinstance(mesh, Mesh)

@@ -140,6 +140,7 @@ def shuffled_self(demo):
     return src, tgt, base_idx_src, base_idx_tgt, rows, truth, inv
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kw", [FAST, {}], ids=["small", "defaults"])
 def test_zoomout_maps_source_to_target_on_a_shuffled_copy(shuffled_self, kw):
     pytest.importorskip("pyFM")
@@ -152,6 +153,7 @@ def test_zoomout_maps_source_to_target_on_a_shuffled_copy(shuffled_self, kw):
     assert res.info["n_distinct"] == len(np.unique(res.perm))
 
 
+@pytest.mark.slow
 def test_zoomout_on_a_bent_pose(demo):
     pytest.importorskip("pyFM")
     F = demo.faces

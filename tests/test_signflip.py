@@ -125,12 +125,12 @@ def test_vmap_over_padded_pairs_equals_single_calls():
         np.testing.assert_array_equal(np.asarray(batch.signs[b]), np.asarray(single.signs))
 
 
-def test_second_call_with_same_shapes_does_not_recompile():
+def test_second_call_with_same_shapes_does_not_recompile(count_compiles):
     S1, T1, _ = embeddings(20, 20, 6, seed=20)
     S2, T2, _ = embeddings(20, 20, 6, seed=21)
     jax.block_until_ready(align_signs(jnp.asarray(S1, jnp.float32), jnp.asarray(T1, jnp.float32)))
-    size = align_signs._cache_size()
-    jax.block_until_ready(align_signs(jnp.asarray(S2, jnp.float32), jnp.asarray(T2, jnp.float32)))
-    assert align_signs._cache_size() == size
-    jax.block_until_ready(align_signs(jnp.asarray(S2, jnp.float32), jnp.asarray(T2, jnp.float32), chunk_size=4))
-    assert align_signs._cache_size() == size + 1  # chunk_size is static
+    with count_compiles() as same:
+        jax.block_until_ready(align_signs(jnp.asarray(S2, jnp.float32), jnp.asarray(T2, jnp.float32)))
+    with count_compiles() as new_chunk:  # chunk_size is static
+        jax.block_until_ready(align_signs(jnp.asarray(S2, jnp.float32), jnp.asarray(T2, jnp.float32), chunk_size=4))
+    assert same.n == 0 and new_chunk.n == 1
