@@ -1,8 +1,9 @@
 """Stage timings with JAX's compilation counted apart.
 
-JAX reports the time it spends tracing, lowering, compiling (or fetching from the persistent cache) through
-`jax.monitoring`; a `StageTimer` subtracts that from the stage it happened in and books it under ``"compile"``, so a
-first call's stage times are comparable with a warm call's.
+JAX reports when it traces, lowers and compiles (or fetches from the persistent cache) through `jax.monitoring` time
+spans; nested spans (a jitted function traced inside another) are merged, and a `StageTimer` subtracts their union
+from the stage it happened in and books it under ``"compile"``, so a first call's stage times compare with a warm
+call's.
 """
 
 from __future__ import annotations
@@ -17,27 +18,38 @@ _COMPILE_EVENTS = (
     "/jax/core/compile/jaxpr_trace_duration",
     "/jax/core/compile/jaxpr_to_mlir_module_duration",
     "/jax/core/compile/backend_compile_duration",
-    "/jax/compilation_cache/cache_retrieval_time_sec",
 )
 _lock = threading.Lock()
+_spans: list[list[float]] = []  # disjoint [start, end] spans, in order
 _total = [0.0]
 _registered = [False]
 
 
-def _listener(event: str, duration: float, **_) -> None:
-    if event in _COMPILE_EVENTS:
-        with _lock:
-            _total[0] += duration
+def _listener(event: str, start: float, end: float, **_) -> None:
+    if event not in _COMPILE_EVENTS:
+        return
+    with _lock:
+        # A span ends after every span nested in it, so whatever starts inside the new one is contained in it.
+        while _spans and _spans[-1][0] >= start:
+            s, e = _spans.pop()
+            _total[0] -= e - s
+        if _spans and _spans[-1][1] > start:  # overlaps the previous one: merge
+            s, e = _spans.pop()
+            _total[0] -= e - s
+            start, end = s, max(e, end)
+        _spans.append([start, end])
+        _total[0] += end - start
+        del _spans[:-64]  # old spans are never revisited
 
 
 def compile_seconds() -> float:
-    """Seconds JAX has spent compiling in this process since the first `StageTimer` was made (monotonic)."""
+    """Seconds JAX has spent tracing, lowering and compiling in this process since the first call (monotonic)."""
     if not _registered[0]:
         import jax.monitoring
 
         with _lock:
             if not _registered[0]:
-                jax.monitoring.register_event_duration_secs_listener(_listener)
+                jax.monitoring.register_event_time_span_listener(_listener)
                 _registered[0] = True
     return _total[0]
 

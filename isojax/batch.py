@@ -172,9 +172,11 @@ def refine_stage(D_src, D_tgt, perm_initial, mask_src, mask_tgt, *, neighbor_cut
         return Candidates(perm_initial, perm_initial, iso0.d_iso, iso0.d_iso, iso0.v_iso_max, iso0.v_iso_max,
                           jnp.repeat(iso0.d_iso[:, None], max_sweeps + 1, axis=1), jnp.zeros(M, jnp.int32),
                           jnp.ones(M, bool))
-    g = jax.vmap(lambda p0: greedy(D_src, D_tgt, p0, mask_src, mask_tgt, neighbor_cutoff=neighbor_cutoff, tol=tol,
-                                   mode=mode, moves=moves, max_sweeps=max_sweeps, max_neighbors=max_neighbors,
-                                   max_ties=max_ties))(perm_initial)
+    # lax.map, not vmap, over the candidates: the same work on a CPU, and it traces the greedy once instead of
+    # batching it, which halves the cold-start cost of this stage. (Under an outer vmap over pairs it is batched.)
+    g = jax.lax.map(lambda p0: greedy(D_src, D_tgt, p0, mask_src, mask_tgt, neighbor_cutoff=neighbor_cutoff, tol=tol,
+                                      mode=mode, moves=moves, max_sweeps=max_sweeps, max_neighbors=max_neighbors,
+                                      max_ties=max_ties), perm_initial)
     iso = jax.vmap(isometry_measures, in_axes=(None, None, 0, None))(D_src, D_tgt, g.perm, mask_src)
     return Candidates(perm_initial, g.perm, iso0.d_iso, iso.d_iso, iso0.v_iso_max, iso.v_iso_max, g.d_iso_trace,
                       g.n_sweeps, g.converged)
