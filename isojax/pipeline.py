@@ -14,7 +14,7 @@ import numpy as np
 
 from ._timing import StageTimer
 from .assignment import hungarian, linear_assignment, patch_curvature
-from .batch import Candidates, PaddedPair, pad_pair, refine_stage, spectral_stage
+from .batch import Candidates, PaddedPair, SpectralOutput, pad_pair, refine_stage, spectral_stage
 from .config import MatchConfig
 from .errors import ConfigError
 from .geodesics import MeshGeodesics
@@ -24,7 +24,8 @@ from .result import MatchResult
 from .sampling import Bases, bases_for_count, bases_from_vertices, sample_bases
 from .signflip import sign_patterns
 
-__all__ = ["match", "prepare"]
+__all__ = ["match", "prepare", "sample_pair", "given_bases", "curvature_term", "spectral", "assign", "refine", "finish",
+           "score"]
 
 
 def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=None, bases=None) -> MatchResult:
@@ -49,31 +50,23 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
     with tm("diameter"):  # the unit of every distance
         _ = geo_src.diameter, geo_tgt.diameter
     with tm("sampling"):  # Sec. 3
-        b_src, b_tgt = _sample(geo_src, geo_tgt, config) if bases is None else _given(geo_src, geo_tgt, bases, config)
+        b_src, b_tgt = sample_pair(geo_src, geo_tgt, config) if bases is None else \
+            given_bases(geo_src, geo_tgt, bases, config)
     with tm("base_geodesics"):
         D_src, D_tgt = geo_src.pairwise(b_src.base_idx), geo_tgt.pairwise(b_tgt.base_idx)
     pair = pad_pair(D_src, D_tgt)  # the NumPy/JAX boundary
+    kappa = curvature_term(pair, geo_src, geo_tgt, b_src, b_tgt, config)
     with tm("spectral"):  # Sec. 4: embeddings, 2^K sign flips, the matching cost of the best patterns
-        spec = _spectral(pair, geo_src, geo_tgt, b_src, b_tgt, config)
+        spec = spectral(pair, kappa, config)
     with tm("assignment"):  # Sec. 5.1
-        perm_initial = _assign(np.asarray(spec.cost), pair, config)
-    radius = b_src.radius
+        perm_initial = assign(spec.cost, pair, config)
     with tm("greedy"):  # Sec. 5.2, from each candidate's initial map
-        cands = refine_stage(pair.D_src, pair.D_tgt, perm_initial, pair.mask_src, pair.mask_tgt,
-                             neighbor_cutoff=config.neighbor_cutoff(radius), tol=config.tol, mode=config.greedy,
-                             moves=config.moves, max_sweeps=config.max_sweeps, max_neighbors=config.max_neighbors,
-                             max_ties=config.max_ties)
-        cands = Candidates(*(np.asarray(x) for x in cands))
-    with tm("orientation"):  # the mirror-flip check, and the choice among the candidates
-        frames = tangent_directions(geo_src, b_src.base_idx, radius), tangent_directions(geo_tgt, b_tgt.base_idx,
-                                                                                          radius)
-        orient_initial, orient = _orientation(frames, cands, pair, D_src, config.neighbor_cutoff(radius))
-        chosen = _choose(orient, config)
-    result = _result(geo_src, geo_tgt, b_src, b_tgt, D_src, D_tgt, pair, spec, cands, orient_initial, orient, chosen,
-                     config)
+        cands = refine(pair, perm_initial, b_src.radius, config)
+    with tm("orientation"):  # the mirror-flip check, the choice among the candidates, the result
+        result, frames = finish(geo_src, geo_tgt, b_src, b_tgt, D_src, D_tgt, spec, cands, config)
     if ground_truth is not None:
         with tm("ground_truth"):
-            result = _scored(result, geo_src, geo_tgt, b_src, b_tgt, ground_truth, frames)
+            result = score(result, geo_src, geo_tgt, b_src, b_tgt, ground_truth, frames)
     return dataclasses.replace(result, timings=tm.totals())
 
 
@@ -97,7 +90,9 @@ def prepare(source, target, config: MatchConfig = MatchConfig(), *, workers: int
     return geodesics(source), geodesics(target)
 
 
-def _sample(geo_src, geo_tgt, config: MatchConfig) -> tuple[Bases, Bases]:
+def sample_pair(geo_src, geo_tgt, config: MatchConfig) -> tuple[Bases, Bases]:
+    """Base vertices on both shapes (Sec. 3): the source's by ``config.radius`` (or ``n_bases``), the target's with
+    the same radius, each shape sampled on its own."""
     need = config.k + 1  # the embedding needs more bases than eigenvectors
     if config.n_bases is not None:
         b_src = bases_for_count(geo_src, config.n_bases, rule=config.sampling, seed=config.seed, min_bases=need)
@@ -108,7 +103,8 @@ def _sample(geo_src, geo_tgt, config: MatchConfig) -> tuple[Bases, Bases]:
     return b_src, b_tgt
 
 
-def _given(geo_src, geo_tgt, bases, config: MatchConfig) -> tuple[Bases, Bases]:
+def given_bases(geo_src, geo_tgt, bases, config: MatchConfig) -> tuple[Bases, Bases]:
+    """`Bases` at given ``(source_vertices, target_vertices)`` (input files' vertex order), checked."""
     if not (isinstance(bases, (tuple, list)) and len(bases) == 2):
         raise ConfigError("bases= must be a pair (source_vertices, target_vertices) of 1-D integer arrays")
     out = []
@@ -124,33 +120,65 @@ def _given(geo_src, geo_tgt, bases, config: MatchConfig) -> tuple[Bases, Bases]:
     return out[0], out[1]
 
 
-def _spectral(pair: PaddedPair, geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig):
-    kappa = None
-    if config.assignment_cost == "l2+curvature":
-        k_src = patch_curvature(geo_src.mesh, b_src, geo_src.diameter)
-        k_tgt = patch_curvature(geo_tgt.mesh, b_tgt, geo_tgt.diameter)
-        kappa = pair.pad(np.abs(k_src[:, None] - k_tgt[None, :]))
+def curvature_term(pair: PaddedPair, geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig):
+    """``[P, P]`` padded |kappa_i - kappa_j| of patch curvatures for ``assignment_cost="l2+curvature"``, else None."""
+    if config.assignment_cost != "l2+curvature":
+        return None
+    k_src = patch_curvature(geo_src.mesh, b_src, geo_src.diameter)
+    k_tgt = patch_curvature(geo_tgt.mesh, b_tgt, geo_tgt.diameter)
+    return pair.pad(np.abs(k_src[:, None] - k_tgt[None, :]))
+
+
+def spectral(pair: PaddedPair, kappa, config: MatchConfig) -> SpectralOutput:
+    """`spectral_stage` with ``config``'s options; M = 1 candidate for the paper's flips, ``flip_candidates`` else."""
     n_candidates = 1 if config.flips == "paper" else min(config.flip_candidates, 2**config.k)
     return spectral_stage(pair.D_src, pair.D_tgt, pair.mask_src, pair.mask_tgt, kappa,
                           tuple(map(float, config.curvature_weights)), sigma=config.sigma, k=config.k,
                           n_candidates=n_candidates, chunk=config.sign_chunk)
 
 
-def _assign(cost: np.ndarray, pair: PaddedPair, config: MatchConfig) -> np.ndarray:
-    """``[M, P]`` int32 initial maps, one per candidate cost matrix."""
+def assign(cost, pair: PaddedPair, config: MatchConfig) -> np.ndarray:
+    """Sec. 5.1: ``[M, P]`` int32 initial maps, one per candidate cost matrix ``[M, P, P]``."""
     if config.assignment_solver == "scipy":
+        cost = np.asarray(cost)
         return np.stack([linear_assignment(c, pair.mask_src, pair.mask_tgt) for c in cost]).astype(np.int32)
     import jax
 
     return np.asarray(jax.vmap(hungarian, in_axes=(0, None, None))(cost, pair.mask_src, pair.mask_tgt))
 
 
-def _orientation(frames, cands: Candidates, pair: PaddedPair, D_src, cutoff: float):
+def refine(pair: PaddedPair, perm_initial, radius: float, config: MatchConfig) -> Candidates:
+    """Sec. 5.2: `refine_stage` with ``config``'s options, from each candidate's initial map (NumPy out)."""
+    cands = refine_stage(pair.D_src, pair.D_tgt, perm_initial, pair.mask_src, pair.mask_tgt,
+                         neighbor_cutoff=config.neighbor_cutoff(radius), tol=config.tol, mode=config.greedy,
+                         moves=config.moves, max_sweeps=config.max_sweeps, max_neighbors=config.max_neighbors,
+                         max_ties=config.max_ties)
+    return Candidates(*(np.asarray(x) for x in cands))
+
+
+def finish(geo_src, geo_tgt, b_src, b_tgt, D_src, D_tgt, spec: SpectralOutput, cands: Candidates,
+           config: MatchConfig) -> tuple[MatchResult, tuple]:
+    """The orientation check of every candidate, the choice among them, and the `MatchResult` (NumPy, one pair).
+
+    Returns:
+      ``(result, frames)``: the result (no timings yet) and the bases' orientation frames (reused by scoring).
+    """
+    radius = b_src.radius
+    cutoff = config.neighbor_cutoff(radius)
+    frames = (tangent_directions(geo_src, b_src.base_idx, radius),
+              tangent_directions(geo_tgt, b_tgt.base_idx, radius))
+    orient_initial, orient = _orientation(frames, cands, len(D_src), D_src, cutoff)
+    chosen = _choose(orient, config)
+    return _result(geo_src, geo_tgt, b_src, b_tgt, D_src, D_tgt, spec, cands, orient_initial, orient, chosen,
+                   config), frames
+
+
+def _orientation(frames, cands: Candidates, n: int, D_src, cutoff: float):
     """``([M], [M])`` orientation agreement of each candidate's initial and final map."""
     triples = neighbor_triples(D_src, cutoff)
 
     def agreement(perms):
-        return np.array([orientation_agreement(*frames, p[: pair.n], D_src, cutoff, triples) for p in perms])
+        return np.array([orientation_agreement(*frames, p[:n], D_src, cutoff, triples) for p in perms])
 
     return agreement(cands.perm_initial), agreement(cands.perm)
 
@@ -165,7 +193,7 @@ def _choose(orientation: np.ndarray, config: MatchConfig) -> int:
     return int(keeps[0]) if len(keeps) else 0
 
 
-def _result(geo_src, geo_tgt, b_src, b_tgt, D_src, D_tgt, pair, spec, cands: Candidates, orient_initial, orient,
+def _result(geo_src, geo_tgt, b_src, b_tgt, D_src, D_tgt, spec, cands: Candidates, orient_initial, orient,
             c: int, config: MatchConfig) -> MatchResult:
     patterns = np.asarray(spec.patterns)
     scores = np.asarray(spec.scores, dtype=np.float64)
@@ -177,7 +205,7 @@ def _result(geo_src, geo_tgt, b_src, b_tgt, D_src, D_tgt, pair, spec, cands: Can
         for i, p in enumerate(patterns)
     ]
     one = cands.take(c)
-    n = pair.n
+    n = len(D_src)
     return MatchResult(
         base_idx_src=geo_src.mesh.to_file_index(b_src.base_idx),
         base_idx_tgt=geo_tgt.mesh.to_file_index(b_tgt.base_idx),
@@ -205,7 +233,8 @@ def _result(geo_src, geo_tgt, b_src, b_tgt, D_src, D_tgt, pair, spec, cands: Can
     )
 
 
-def _scored(result: MatchResult, geo_src, geo_tgt, b_src, b_tgt, ground_truth, frames) -> MatchResult:
+def score(result: MatchResult, geo_src, geo_tgt, b_src, b_tgt, ground_truth, frames=None) -> MatchResult:
+    """The result with its ground-truth scores (`isojax.eval.metrics.truth_scores`) in ``ground_truth``."""
     from .eval.metrics import pair_context, truth_scores
 
     ctx = pair_context(geo_src, geo_tgt, b_src.base_idx, b_tgt.base_idx, result.D_src, result.D_tgt,
