@@ -126,3 +126,22 @@ def test_princeton_curve_against_counting():
     np.testing.assert_array_equal(frac2, [0.25, 0.75, 0.75, 1.0, 1.0])
     _, empty = princeton_curve([])
     np.testing.assert_array_equal(empty, 0.0)
+
+
+def test_dense_errors_of_the_true_map_are_zero_and_others_equal_dijkstra(blob):
+    from scipy.sparse import csgraph
+
+    from isojax.eval.metrics import dense_errors
+
+    moved = shuffle_and_move(blob, seed=6)
+    geo_s, geo_t = MeshGeodesics(blob), MeshGeodesics(moved.mesh)
+    gt = moved.carry(identity_map(blob.n_vertices))
+    truth = inverse_permutation(moved.order)  # source vertex v -> its copy on the target
+    assert np.all(dense_errors(truth, geo_s, geo_t, gt, sample=None) == 0.0)
+    wrong = np.roll(truth, 7)
+    got = dense_errors(wrong, geo_s, geo_t, gt, sample=50, seed=1)
+    pick = np.sort(np.random.default_rng(1).choice(blob.n_vertices, 50, replace=False))
+    ref = csgraph.dijkstra(geo_t.graph, indices=truth[pick])[np.arange(50), wrong[pick]] / np.sqrt(geo_t.mesh.area)
+    np.testing.assert_allclose(got, ref, rtol=1e-12)
+    with pytest.raises(ValueError, match="one target vertex per source vertex"):
+        dense_errors(truth[:-1], geo_s, geo_t, gt)

@@ -14,10 +14,10 @@ from typing import NamedTuple
 import numpy as np
 
 from ..orientation import Frames, orientation_agreement, tangent_directions
-from .groundtruth import truth_distances
+from .groundtruth import in_loaded_indices, parse_ground_truth, truth_distances
 
 __all__ = ["FLIP_THRESHOLD", "PairContext", "pair_context", "oracle_perm", "score_map", "truth_scores",
-           "princeton_curve"]
+           "dense_errors", "princeton_curve"]
 
 #: A map whose D_ground exceeds this many r is a whole-body confusion: its bases land, on average, more than a fifth of
 #: the maximum geodesic distance from their true images at r = 0.1. See `score_map` for how flips are told apart.
@@ -151,6 +151,43 @@ def truth_scores(ctx: PairContext, perm, perm_initial) -> dict:
             out[k + "_initial"], out[k] = initial[k], final[k]
     out.update(d_ground_floor=ctx.floor, n_scored=final["n_matched"], princeton_errors=final["princeton_errors"])
     return out
+
+
+def dense_errors(dense_map, geo_src, geo_tgt, ground_truth, *, sample: int | None = 1000, seed: int = 0,
+                 chunk: int = 256) -> np.ndarray:
+    """The Princeton errors of a dense map: at (a sample of) the ground truth's listed source vertices, the geodesic
+    distance on the target from the map's image to the true image, divided by sqrt(target area).
+
+    Args:
+      dense_map: ``[nv_src]`` target vertex of every source vertex, both in the input files' vertex order.
+      geo_src, geo_tgt: the shapes' `MeshGeodesics`.
+      ground_truth: anything `parse_ground_truth` takes (file order).
+      sample: score this many listed vertices, drawn uniformly at random (seeded); None: every listed vertex.
+      seed: the sample's seed.
+      chunk: Dijkstra sources per call (memory is chunk x target vertices floats; nothing is cached).
+
+    Returns:
+      ``[s]`` float64 errors in units of sqrt(target area), in the order of the sampled listed vertices.
+    """
+    from scipy.sparse import csgraph
+
+    dense_map = np.asarray(dense_map)
+    if dense_map.shape != (geo_src.mesh.n_input_vertices,):
+        raise ValueError(f"dense_map has shape {dense_map.shape}; expected one target vertex per source vertex "
+                         f"({geo_src.mesh.n_input_vertices})")
+    gt = parse_ground_truth(ground_truth, geo_src.mesh.n_input_vertices, geo_tgt.mesh.n_input_vertices)
+    src_file, first = np.unique(gt.src, return_index=True)
+    gt = in_loaded_indices(type(gt)(src_file, gt.tgt[first], gt.description), geo_src.mesh, geo_tgt.mesh)
+    keep = np.arange(len(gt.src))
+    if sample is not None and sample < len(keep):
+        keep = np.sort(np.random.default_rng(seed).choice(len(keep), size=sample, replace=False))
+    true_img = gt.tgt[keep]
+    found = geo_tgt.mesh.from_file_index(dense_map[geo_src.mesh.to_file_index(gt.src[keep])], what="dense image")
+    err = np.empty(len(keep))
+    for a in range(0, len(keep), chunk):
+        rows = csgraph.dijkstra(geo_tgt.graph, directed=True, indices=true_img[a:a + chunk])
+        err[a:a + chunk] = rows[np.arange(len(rows)), found[a:a + chunk]]
+    return err / math.sqrt(geo_tgt.mesh.area)
 
 
 def princeton_curve(errors, thresholds=None) -> tuple[np.ndarray, np.ndarray]:
