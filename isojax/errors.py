@@ -14,6 +14,7 @@ __all__ = [
     "ComponentError",
     "ConfigError",
     "GroundTruthError",
+    "OutputError",
 ]
 
 
@@ -43,3 +44,7 @@ class ConfigError(IsojaxError):
 
 class GroundTruthError(IsojaxError):
     """A ground-truth map file is missing, malformed, or points outside its mesh."""
+
+
+class OutputError(IsojaxError):
+    """An output path that must not or cannot be written: an input, a directory, a special file, a missing folder."""
