@@ -6,6 +6,9 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
+import typing
 from typing import Literal
 
 from .errors import ConfigError
@@ -86,37 +89,16 @@ class MatchConfig:
     allow_nonmanifold: bool = False
 
     def __post_init__(self):
-        def check(ok: bool, msg: str):
-            if not ok:
-                raise ConfigError(msg)
-
-        check(0.0 < float(self.radius) < 1.0, f"radius={self.radius} must be in (0, 1): a fraction of the maximum "
-              "geodesic distance (the paper uses about 0.1)")
-        check(self.n_bases is None or int(self.n_bases) >= 3,
-              f"n_bases={self.n_bases} must be at least 3 (the paper uses about 50)")
-        check(self.sampling in ("random", "lowest", "fps"),
-              f"sampling={self.sampling!r} must be 'random', 'lowest' or 'fps'")
-        check(1 <= int(self.k) <= 12, f"k={self.k} must be in 1..12 (2^k sign patterns are searched; the paper uses 6)")
-        check(float(self.sigma) > 0, f"sigma={self.sigma} must be positive")
-        check(self.assignment_cost in ("l2", "l2+curvature"),
-              f"assignment_cost={self.assignment_cost!r} must be 'l2' or 'l2+curvature'")
-        check(len(self.curvature_weights) == 2 and min(self.curvature_weights) >= 0,
-              f"curvature_weights={self.curvature_weights} must be two non-negative weights (w1, w2)")
-        check(self.assignment_solver in ("scipy", "jax"),
-              f"assignment_solver={self.assignment_solver!r} must be 'scipy' or 'jax'")
-        check(self.greedy in ("sequential", "batched", "off"),
-              f"greedy={self.greedy!r} must be 'sequential', 'batched' or 'off'")
-        check(self.moves in ("paper", "swap"), f"moves={self.moves!r} must be 'paper' or 'swap'")
-        check(self.flips in ("paper", "orientation"), f"flips={self.flips!r} must be 'paper' or 'orientation'")
-        check(1 <= int(self.flip_candidates) <= 2 ** int(self.k),
-              f"flip_candidates={self.flip_candidates} must be in 1..2^k")
-        check(float(self.neighbor_factor) > 1.0, f"neighbor_factor={self.neighbor_factor} must exceed 1 (bases are at "
-              "least r apart, so a smaller factor leaves every base without neighbors)")
-        check(int(self.max_neighbors) >= 1, f"max_neighbors={self.max_neighbors} must be at least 1")
-        check(int(self.max_ties) >= 1, f"max_ties={self.max_ties} must be at least 1")
-        check(int(self.max_sweeps) >= 1, f"max_sweeps={self.max_sweeps} must be at least 1")
-        check(float(self.tol) >= 0, f"tol={self.tol} must be non-negative")
-        check(int(self.sign_chunk) >= 1, f"sign_chunk={self.sign_chunk} must be at least 1")
+        # Every field is checked against its rule in _RULES (its type, finiteness and range) and stored normalised (a
+        # Python float, int, bool, str or tuple), so a bad value fails here, in one line, not deep in a stage.
+        missing = [f.name for f in dataclasses.fields(self) if f.name not in _RULES]
+        if missing:
+            raise TypeError(f"MatchConfig fields without a validation rule in isojax.config._RULES: {missing}")
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, _RULES[f.name](f.name, getattr(self, f.name)))
+        if self.flip_candidates > 2**self.k:
+            raise ConfigError(f"flip_candidates={self.flip_candidates}: must be at most 2^k = {2**self.k} "
+                              f"(k={self.k}); there are only 2^k sign patterns to try")
 
     def replace(self, **changes) -> MatchConfig:
         """A copy with some fields changed (validated again)."""
@@ -130,3 +112,129 @@ class MatchConfig:
     def paper(cls, **changes) -> MatchConfig:
         """The paper's method exactly (Sec. 3-5), with optional changes (e.g. ``radius=0.05``)."""
         return cls(**changes)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Validation: one rule per field. A rule is called with (name, value) and returns the normalised value or raises a
+# one-line ConfigError "name=value: problem; fix". A new field needs a rule here (MatchConfig refuses to build
+# without one).
+
+
+def _fail(name: str, value, problem: str, why: str):
+    raise ConfigError(f"{name}={value!r}: {problem}" + (f"; {why}" if why else ""))
+
+
+def _scalar(value, kinds: str):
+    """``value`` if it is a real scalar whose dtype kind is one of ``kinds`` ("i", "u", "f", "b"): a Python or NumPy
+    number, or a 0-d NumPy/JAX array; else None. A bool is a number only for ``"b"``. (No NumPy import: the CLI
+    builds a MatchConfig before anything slow.)"""
+    if isinstance(value, bool):
+        return value if "b" in kinds else None
+    if isinstance(value, numbers.Integral):
+        return value if "i" in kinds else None
+    if isinstance(value, numbers.Real):
+        return value if "f" in kinds else None
+    dtype, shape = getattr(value, "dtype", None), getattr(value, "shape", None)
+    if shape == () and getattr(dtype, "kind", None) in tuple(kinds):
+        return value
+    return None
+
+
+def _interval(lo, hi, lo_open: bool, hi_open: bool) -> str:
+    if hi is None:
+        return f"{'above' if lo_open else 'at least'} {lo:g}"
+    return f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+
+
+def _real(lo=None, hi=None, *, lo_open=False, hi_open=False, why=""):
+    def rule(name, value):
+        a = _scalar(value, "iuf")
+        if a is None:
+            _fail(name, value, "must be a number", why)
+        x = float(a)
+        if not math.isfinite(x):
+            _fail(name, value, "must be a finite number", why)
+        if lo is not None and (x < lo or (lo_open and x == lo)) or hi is not None and (x > hi or (hi_open and x == hi)):
+            _fail(name, value, f"must be {_interval(lo, hi, lo_open, hi_open)}", why)
+        return x
+
+    return rule
+
+
+def _int(lo=None, hi=None, *, optional=False, why=""):
+    def rule(name, value):
+        if optional and value is None:
+            return None
+        a = _scalar(value, "iu")
+        if a is None:
+            _fail(name, value, "must be a whole number (an int)" + (" or None" if optional else ""), why)
+        n = int(a)
+        if (lo is not None and n < lo) or (hi is not None and n > hi):
+            span = f"at least {lo}" if hi is None else f"in {lo}..{hi}"
+            _fail(name, value, f"must be {span}", why)
+        return n
+
+    return rule
+
+
+def _choice(literal):
+    options = typing.get_args(literal)
+
+    def rule(name, value):
+        if not isinstance(value, str) or value not in options:
+            _fail(name, value, "must be " + " or ".join(", ".join(repr(o) for o in options).rsplit(", ", 1)), "")
+        return str(value)
+
+    return rule
+
+
+def _flag(name, value):
+    if _scalar(value, "b") is None:
+        _fail(name, value, "must be True or False", "")
+    return bool(value)
+
+
+def _weights(name, value):
+    why = "pass two non-negative weights (w1, w2), not both 0 (the paper: (0.5, 0.5))"
+    if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != 2:
+        _fail(name, value, "must be a pair of numbers", why)
+    w = []
+    for v in value:
+        a = _scalar(v, "iuf")
+        if a is None or not math.isfinite(float(a)) or float(a) < 0:
+            _fail(name, value, f"{v!r} is not a finite non-negative number", why)
+        w.append(float(a))
+    if sum(w) == 0:
+        _fail(name, value, "both weights are 0", why)
+    return tuple(w)
+
+
+_RULES = {
+    "radius": _real(0.0, 1.0, lo_open=True, hi_open=True,
+                    why="a fraction of the maximum geodesic distance (the paper uses about 0.1)"),
+    "n_bases": _int(3, optional=True, why="the number of bases to aim for (the paper uses about 50)"),
+    "sampling": _choice(Sampling),
+    "seed": _int(0, why="a non-negative seed of the random sampling (the target uses seed + 1)"),
+    "k": _int(2, 12, why="the dimension K of the spectral embedding (the paper uses 6): K = 1 keeps only the first "
+              "eigenvector, which has one sign on every shape, and 2^K sign patterns are searched"),
+    "sigma": _real(0.01, 10.0, why="the width of the Gaussian affinity on distances normalised to [0, 1] (the paper "
+                   "uses 1); a narrower one makes every affinity between bases underflow to 0, a wider one makes them "
+                   "all equal"),
+    "assignment_cost": _choice(AssignmentCost),
+    "curvature_weights": _weights,
+    "assignment_solver": _choice(AssignmentSolver),
+    "greedy": _choice(Greedy),
+    "moves": _choice(Moves),
+    "flips": _choice(Flips),
+    "flip_candidates": _int(1, why="how many sign patterns flips='orientation' tries (at most 2^k)"),
+    "neighbor_factor": _real(1.0, lo_open=True, why="bases are at least r apart, so a factor of 1 or less leaves "
+                             "every base without neighbors (2: patches touch)"),
+    "max_neighbors": _int(1, why="a static array size (default 24)"),
+    "max_ties": _int(1, why="how many tied candidates are compared (default 8)"),
+    "max_sweeps": _int(1, 10_000, why="the greedy's sweep cap; its trace holds max_sweeps + 1 values (the paper never "
+                       "needed more than 7)"),
+    "tol": _real(0.0, why="the least v_iso gain a greedy move needs (default 1e-7)"),
+    "sign_chunk": _int(1, why="how many sign patterns are scored at once (default 8)"),
+    "largest_component": _flag,
+    "allow_nonmanifold": _flag,
+}

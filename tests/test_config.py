@@ -1,0 +1,105 @@
+"""Tests of isojax.config: the paper's defaults, and the one validation path that checks every field's type,
+finiteness and range (each rule shown to fire), normalising what it accepts."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from isojax import ConfigError, MatchConfig
+from isojax.config import _RULES
+
+NAN, INF = float("nan"), float("inf")
+
+# field -> values that must be refused: wrong types (strings, floats for ints, bools for numbers), non-finite numbers,
+# values out of range.
+BAD = {
+    "radius": ["0.1", None, True, [0.1], NAN, INF, 0.0, 1.0, -0.1, 1.5],
+    "n_bases": [2, 0, -5, 40.0, "40", True],
+    "sampling": ["poisson", None, 0, "RANDOM"],
+    "seed": [-1, 1.5, 0.0, "0", None, True],
+    "k": [0, 1, 13, 6.0, "6", None, False],
+    "sigma": [0.0, -1.0, 1e-9, 1e-300, 1e6, NAN, INF, "1"],
+    "assignment_cost": ["l1", None],
+    "curvature_weights": [(0.5,), (0.5, 0.5, 0.5), "ab", (NAN, 0.5), (0.5, INF), (-1.0, 1.0), ("a", "b"), (0.0, 0.0),
+                          0.5, None],
+    "assignment_solver": ["hungarian"],
+    "greedy": ["on", True],
+    "moves": ["both"],
+    "flips": ["none"],
+    "flip_candidates": [0, -1, 2.0, "4"],
+    "neighbor_factor": [1.0, 0.5, NAN, INF, "2"],
+    "max_neighbors": [0, 2.5, "24"],
+    "max_ties": [0, 8.0],
+    "max_sweeps": [0, 10**9, 20.0],
+    "tol": [-1e-7, NAN, INF, "0"],
+    "sign_chunk": [0, 8.0],
+    "largest_component": ["no", "yes", 1, 0, None],
+    "allow_nonmanifold": ["False", 1],
+}
+
+
+def test_every_field_has_a_rule_and_a_negative_test():
+    names = {f.name for f in dataclasses.fields(MatchConfig)}
+    assert set(_RULES) == names
+    assert set(BAD) == names
+
+
+def test_defaults_are_the_papers_and_pass_their_own_checks():
+    c = MatchConfig()
+    assert (c.radius, c.k, c.sigma, c.assignment_cost, c.greedy, c.moves, c.flips) == \
+        (0.1, 6, 1.0, "l2", "sequential", "paper", "paper")
+    assert c == MatchConfig.paper()
+
+
+@pytest.mark.parametrize(("field", "value"), [(f, v) for f, vs in BAD.items() for v in vs],
+                         ids=[f"{f}={v!r}" for f, vs in BAD.items() for v in vs])
+def test_bad_values_are_refused_in_one_line_naming_the_field(field, value):
+    with pytest.raises(ConfigError) as info:
+        MatchConfig(**{field: value})
+    msg = str(info.value)
+    assert msg.startswith(f"{field}="), msg
+    assert "\n" not in msg and ": " in msg, msg
+
+
+def test_k_1_is_refused_with_a_message_about_k():
+    with pytest.raises(ConfigError) as info:
+        MatchConfig(k=1)
+    msg = str(info.value)
+    assert msg.startswith("k=1: must be in 2..12") and "flip_candidates" not in msg
+
+
+def test_flip_candidates_at_most_2_to_the_k():
+    assert MatchConfig(k=2, flips="orientation").flip_candidates == 4  # the default fits every allowed k
+    with pytest.raises(ConfigError, match=r"flip_candidates=5: must be at most 2\^k = 4 \(k=2\)"):
+        MatchConfig(k=2, flip_candidates=5)
+
+
+def test_values_are_normalised_to_python_types():
+    c = MatchConfig(radius=np.float32(0.25), k=np.int64(5), seed=np.uint8(3), sigma=jnp.float32(0.5), n_bases=40,
+                    curvature_weights=[np.float64(0.25), 1], largest_component=np.bool_(True), max_sweeps=jnp.int32(7))
+    assert type(c.radius) is float and c.radius == pytest.approx(0.25)
+    assert type(c.k) is int and c.k == 5 and type(c.seed) is int and type(c.max_sweeps) is int
+    assert type(c.sigma) is float and c.curvature_weights == (0.25, 1.0)
+    assert c.largest_component is True
+    json.dumps(dataclasses.asdict(c))  # what the report stores
+    assert hash(c) == hash(MatchConfig(radius=0.25, k=5, seed=3, sigma=0.5, n_bases=40, curvature_weights=(0.25, 1.0),
+                                       largest_component=True, max_sweeps=7))
+
+
+def test_replace_validates_again():
+    with pytest.raises(ConfigError, match="seed=-3"):
+        MatchConfig().replace(seed=-3)
+
+
+def test_a_new_field_without_a_rule_is_caught():
+    @dataclasses.dataclass(frozen=True)
+    class Extended(MatchConfig):
+        extra: int = 1
+
+    with pytest.raises(TypeError, match="extra"):
+        Extended()
