@@ -4,12 +4,18 @@ extension of a partial map to every vertex (against brute force) and target reor
 
 from __future__ import annotations
 
+import os
+import tempfile
+
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-from isojax import GroundTruthError
+from isojax import GroundTruthError, IsojaxError
 from isojax.eval.groundtruth import (
     VertexMap,
+    ground_truth_files,
     identity_map,
     load_pairs_file,
     load_vts_pair,
@@ -123,6 +129,127 @@ def test_missing_file_raises(tmp_path):
     assert "nowhere.vts" in str(info.value)
     with pytest.raises(GroundTruthError, match="not found"):
         load_pairs_file(tmp_path)  # a directory is not a file
+
+
+@pytest.mark.parametrize("value", ["nan", "1.5", "inf", "-inf", "x", "0x10", "1e400"])
+@pytest.mark.parametrize("reader", [read_vts, load_pairs_file])
+def test_a_bad_value_is_named_with_its_line(tmp_path, reader, value):
+    f = write(tmp_path / "bad.txt", f"# header\n1 2\n\n3 {value}\n")
+    with pytest.raises(GroundTruthError) as info:
+        reader(f)
+    msg = str(info.value)
+    assert msg.startswith(f"{f}: line 4: ") and repr(value) in msg and "not a whole number" in msg, msg
+
+
+def test_ragged_lines_are_named(tmp_path):
+    with pytest.raises(GroundTruthError, match=r"line 3 holds 1 number\(s\), the first entry 2"):
+        load_pairs_file(write(tmp_path / "r.txt", "0 1\n2 3\n4\n"))
+
+
+@pytest.mark.parametrize("spec", ["a.vts,", ",b.vts", ",", " ,b.vts"])
+def test_an_empty_vts_name_is_named_as_such(tmp_path, monkeypatch, spec):
+    monkeypatch.chdir(tmp_path)
+    write(tmp_path / "a.vts", "1\n")
+    write(tmp_path / "b.vts", "1\n")
+    with pytest.raises(GroundTruthError, match=".vts file name is empty") as info:
+        parse_ground_truth(spec, 5, 5)
+    assert "not found" not in str(info.value)
+    with pytest.raises(GroundTruthError, match="an empty name"):
+        parse_ground_truth("", 5, 5)
+
+
+def test_a_vts_pair_in_folders_with_commas(tmp_path):
+    folder = tmp_path / "pose,1"
+    folder.mkdir()
+    a, b = write(folder / "a.vts", "1\n2\n"), write(folder / "b.vts", "2\n1\n")
+    gt = parse_ground_truth(f"{a},{b}", 5, 5)  # the only split whose two files exist
+    np.testing.assert_array_equal(gt.tgt, [1, 0])
+    assert ground_truth_files(f"{a},{b}") == [str(a), str(b)]
+
+
+def test_ground_truth_files_names_what_a_spec_reads(tmp_path):
+    m = write(tmp_path / "MAP.txt", "0 0\n")
+    assert ground_truth_files(None) == [] and ground_truth_files("identity") == []
+    assert ground_truth_files(str(m)) == [str(m)] and ground_truth_files(m) == [str(m)]
+    assert ground_truth_files("x.vts,y.vts") == ["x.vts", "y.vts"]
+    assert ground_truth_files(("x.vts", "y.vts")) == ["x.vts", "y.vts"]
+    assert ground_truth_files(VertexMap([0], [0], "m")) == []
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# VertexMap checks its arrays
+
+
+@pytest.mark.parametrize(
+    ("src", "tgt", "fragment"),
+    [
+        ([0, -1, 2], [0, 1, 2], "negative source vertex index -1"),
+        ([0, 1, 2], [0, 1, -7], "negative target vertex index -7"),
+        ([0, 1, 2], [0, 1], "3 source vertices but 2 target vertices"),
+        ([], [], "no pairs"),
+        ([[0, 1], [2, 3]], [0, 1], "shape (2, 2)"),
+        ([0.5, 1.0], [0, 1], "0.5 is not a whole number"),
+        ([0, np.nan], [0, 1], "is not a whole number"),
+        (["a", "b"], [0, 1], "dtype <U1"),
+        ([0, 1], [[0], [1, 2]], "not an array"),
+        ([1e30, 1], [0, 1], "far too large"),
+    ],
+)
+def test_vertex_map_refuses_what_would_wrap_round_or_break(src, tgt, fragment):
+    with pytest.raises(GroundTruthError) as info:
+        VertexMap(src, tgt, "mine")
+    msg = str(info.value)
+    assert msg.startswith("mine: ") and fragment in msg and "\n" not in msg, msg
+
+
+def test_vertex_map_stores_int64_arrays_and_stays_a_tuple():
+    gt = VertexMap([0, 2], np.array([1.0, 3.0]), "m")
+    assert gt.src.dtype == gt.tgt.dtype == np.int64
+    np.testing.assert_array_equal(gt.tgt, [1, 3])
+    src, tgt, desc = gt  # still a NamedTuple
+    assert desc == "m" and gt._fields == ("src", "tgt", "description")
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Any bytes: a map or a GroundTruthError, never another exception
+
+_TOKENS = ["0", "1", "2", "7", "-1", "1.0", "1.5", "nan", "inf", "1e30", "1e400", "x", "#", "# c", "", "  ", "\t",
+           "99999999999999999999999", "\x00", "\u00e9", "1_0", "+3"]
+
+
+def _text_like():
+    line = st.lists(st.sampled_from(_TOKENS), max_size=4).map(" ".join)
+    return st.lists(line, max_size=12).map(lambda lines: "\n".join(lines).encode("utf-8", "surrogatepass"))
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(a=st.one_of(st.binary(max_size=300), _text_like()), b=st.one_of(st.binary(max_size=300), _text_like()),
+       n=st.integers(1, 10))
+def test_fuzz_ground_truth_parsers(a, b, n):
+    with tempfile.TemporaryDirectory() as d:
+        pa, pb = os.path.join(d, "a.vts"), os.path.join(d, "b.vts")
+        open(pa, "wb").write(a)
+        open(pb, "wb").write(b)
+        for call in (lambda: read_vts(pa), lambda: load_pairs_file(pa), lambda: parse_ground_truth(f"{pa},{pb}", n, n),
+                     lambda: parse_ground_truth(pa, n, n)):
+            try:
+                out = call()
+            except IsojaxError as e:
+                assert "\n" not in str(e)
+                continue
+            if isinstance(out, VertexMap):
+                assert out.src.min() >= 0 and out.tgt.min() >= 0 and len(out.src) == len(out.tgt) > 0
+
+
+@settings(max_examples=100, deadline=None)
+@given(src=st.lists(st.one_of(st.integers(-5, 10**20), st.floats(allow_nan=True)), max_size=6),
+       tgt=st.lists(st.one_of(st.integers(-5, 10**20), st.floats(allow_nan=True)), max_size=6))
+def test_fuzz_vertex_map(src, tgt):
+    try:
+        gt = VertexMap(src, tgt, "fuzz")
+    except IsojaxError:
+        return
+    assert gt.src.dtype == np.int64 and gt.src.min() >= 0 and gt.tgt.min() >= 0 and len(gt.src) == len(gt.tgt)
 
 
 # ---------------------------------------------------------------------------------------------------------------------

@@ -16,19 +16,67 @@ from ..errors import GroundTruthError
 from ..mesh import inverse_permutation
 
 __all__ = ["VertexMap", "identity_map", "load_pairs_file", "load_vts_pair", "read_vts", "parse_ground_truth",
-           "in_loaded_indices", "true_images", "truth_distances"]
+           "ground_truth_files", "in_loaded_indices", "true_images", "truth_distances"]
 
 
-class VertexMap(NamedTuple):
-    """Known correspondences: ``src[i]`` (source vertex) matches ``tgt[i]`` (target vertex), 0-based, file order."""
-
+class _VertexMapFields(NamedTuple):
     src: np.ndarray
     tgt: np.ndarray
     description: str
 
+
+class VertexMap(_VertexMapFields):
+    """Known correspondences: ``src[i]`` (source vertex) matches ``tgt[i]`` (target vertex), 0-based, file order.
+
+    Checked when built: ``src`` and ``tgt`` are 1-D arrays of whole, non-negative numbers of the same non-zero length
+    (stored as int64), so a negative index can never wrap round to the end of a mesh.
+
+    Raises:
+      GroundTruthError: the arrays are not such a pair (the message starts with ``description``).
+    """
+
+    __slots__ = ()
+
+    def __new__(cls, src, tgt, description: str = "vertex map"):
+        description = str(description)
+        src, tgt = (_index_array(a, which, description) for a, which in ((src, "source"), (tgt, "target")))
+        if len(src) != len(tgt):
+            raise GroundTruthError(f"{description}: {len(src)} source vertices but {len(tgt)} target vertices; a "
+                                   "vertex map pairs src[i] with tgt[i], so both must have the same length")
+        if len(src) == 0:
+            raise GroundTruthError(f"{description}: no pairs; a ground truth must list at least one (source vertex, "
+                                   "target vertex) pair")
+        return super().__new__(cls, src, tgt, description)
+
     def permuted_target(self, order: np.ndarray) -> VertexMap:
         """The same map after the target's vertices were reordered: new vertex ``a`` is old vertex ``order[a]``."""
         return VertexMap(self.src, inverse_permutation(order)[self.tgt], self.description + " (target shuffled)")
+
+
+def _index_array(a, which: str, description: str) -> np.ndarray:
+    """``a`` as a 1-D int64 array of non-negative whole numbers, or a GroundTruthError naming the map."""
+    try:
+        arr = np.asarray(a)
+    except (ValueError, TypeError) as e:
+        raise GroundTruthError(f"{description}: the {which} vertices are not an array ({str(e)[:80]}); pass a 1-D "
+                               "integer array") from None
+    if arr.ndim != 1:
+        raise GroundTruthError(f"{description}: the {which} vertices have shape {arr.shape}; pass a 1-D integer array")
+    if arr.dtype.kind == "f":
+        bad = ~(np.isfinite(arr) & (arr == np.round(arr)))
+        if bad.any():
+            raise GroundTruthError(f"{description}: {which} vertex {arr[bad][0].item()!r} is not a whole number; "
+                                   "pass integer vertex indices")
+        if arr.size and np.abs(arr).max() >= 2**62:
+            raise GroundTruthError(f"{description}: a {which} vertex index is far too large for any mesh; pass "
+                                   "0-based vertex indices")
+    elif arr.dtype.kind not in "iu" and arr.size:
+        raise GroundTruthError(f"{description}: the {which} vertices have dtype {arr.dtype}; pass a 1-D integer array")
+    arr = arr.astype(np.int64)
+    if arr.size and arr.min() < 0:
+        raise GroundTruthError(f"{description}: negative {which} vertex index {arr.min()}; vertex indices are 0-based "
+                               "and non-negative")
+    return arr
 
 
 def identity_map(n_vertices: int) -> VertexMap:
@@ -38,22 +86,48 @@ def identity_map(n_vertices: int) -> VertexMap:
 
 
 def _read_ints(path, what: str) -> np.ndarray:
+    """``[rows, cols]`` int64 from a text file of whole numbers (blank lines and ``#`` comments skipped).
+
+    Every problem is a `GroundTruthError` naming the file, and the line for a bad value: not UTF-8 text, a value that
+    is not a whole number (``1.5``, ``nan``, ``inf``, ``x``), rows of different lengths, no rows, an absurd index.
+    """
     path = Path(path)
     if not path.is_file():
         raise GroundTruthError(f"{path}: {what} file not found; check the path")
     try:
-        with open(path) as f:
-            rows = [line.split() for line in f if line.strip() and not line.lstrip().startswith("#")]
-        arr = np.array([[int(float(x)) if float(x).is_integer() else None for x in r] for r in rows], dtype=object)
-    except (ValueError, OSError, UnicodeDecodeError, OverflowError) as e:
-        raise GroundTruthError(f"{path}: not a {what} file of integers ({e}); fix or regenerate it") from None
-    if arr.size == 0:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as e:
+        raise GroundTruthError(f"{path}: cannot read the {what} file ({e.strerror}); check its permissions") from None
+    except UnicodeDecodeError:
+        raise GroundTruthError(f"{path}: not a text file (not UTF-8); a {what} file lists vertex indices as text, "
+                               "one entry per line") from None
+    rows, width = [], None
+    for number, line in enumerate(text.splitlines(), 1):
+        fields = line.split("#", 1)[0].split()
+        if not fields:
+            continue
+        row = []
+        for x in fields:
+            try:
+                v = float(x)
+            except ValueError:
+                v = None
+            if v is None or not v.is_integer():
+                raise GroundTruthError(f"{path}: line {number}: {x[:20]!r} is not a whole number; a {what} file "
+                                       "holds integer vertex indices: fix or regenerate it")
+            if abs(v) >= 2**62:
+                raise GroundTruthError(f"{path}: line {number}: {x[:20]} is far too large for a vertex index; fix or "
+                                       "regenerate the file")
+            row.append(int(v))
+        if width is None:
+            width = len(row)
+        elif len(row) != width:
+            raise GroundTruthError(f"{path}: line {number} holds {len(row)} number(s), the first entry {width}; "
+                                   f"every line of a {what} file must hold the same number of integers")
+        rows.append(row)
+    if not rows:
         raise GroundTruthError(f"{path}: empty {what} file; it must list one entry per line")
-    if arr.ndim != 2 or any(v is None for v in arr.ravel()):
-        raise GroundTruthError(f"{path}: every line of a {what} file must hold the same number of integers")
-    if any(abs(v) >= 2**62 for v in arr.ravel()):
-        raise GroundTruthError(f"{path}: a {what} index is far too large for any mesh; fix the file")
-    return arr.astype(np.int64)
+    return np.array(rows, dtype=np.int64)
 
 
 def read_vts(path) -> np.ndarray:
@@ -85,6 +159,34 @@ def load_pairs_file(path) -> VertexMap:
     return VertexMap(arr[:, 0], arr[:, 1], os.path.basename(path))
 
 
+def _vts_names(s: str) -> tuple[str, str]:
+    """The two file names of ``"A.vts,B.vts"``. A comma may also sit inside a folder name: the split whose two files
+    both exist is used, else the first comma."""
+    cuts = [i for i, c in enumerate(s) if c == ","]
+    both = [(s[:i], s[i + 1:]) for i in cuts if os.path.isfile(s[:i]) and os.path.isfile(s[i + 1:])]
+    a, b = both[0] if len(both) == 1 else (s[:cuts[0]], s[cuts[0] + 1:])
+    for which, name in (("first (source)", a), ("second (target)", b)):
+        if not name.strip():
+            raise GroundTruthError(f"ground truth {s!r}: the {which} .vts file name is empty; pass two files, "
+                                   "SRC.vts,TGT.vts")
+    return a, b
+
+
+def ground_truth_files(spec) -> list[str]:
+    """The files a ground-truth ``spec`` (as `parse_ground_truth` takes it) reads: none, a MAP.txt, or two .vts."""
+    if spec is None or isinstance(spec, VertexMap) or (isinstance(spec, str) and spec == "identity"):
+        return []
+    if isinstance(spec, (tuple, list)) and len(spec) == 2:
+        return [os.fspath(p) for p in spec]
+    if isinstance(spec, (str, os.PathLike)):
+        s = os.fspath(spec)
+        # Only a string names a pair ("A.vts,B.vts"); a path to an existing file is a MAP.txt even with a comma.
+        if isinstance(spec, str) and "," in s and not os.path.isfile(s):
+            return list(_vts_names(s))
+        return [s]
+    return []
+
+
 def parse_ground_truth(spec, n_src: int, n_tgt: int) -> VertexMap | None:
     """A ground truth from what a user passes: None, ``"identity"``, a MAP.txt path, ``"A.vts,B.vts"``, a pair of
     paths, or a `VertexMap`; checked against the meshes' vertex counts (in the files' own order)."""
@@ -100,10 +202,10 @@ def parse_ground_truth(spec, n_src: int, n_tgt: int) -> VertexMap | None:
     elif isinstance(spec, (tuple, list)) and len(spec) == 2:
         gt = load_vts_pair(*spec)
     elif isinstance(spec, (str, os.PathLike)):
-        # Only a string names a pair ("A.vts,B.vts"); a path to an existing file is a MAP.txt even with a comma.
-        s = os.fspath(spec)
-        is_pair = isinstance(spec, str) and "," in s and not os.path.isfile(s)
-        gt = load_vts_pair(*s.split(",", 1)) if is_pair else load_pairs_file(s)
+        if not os.fspath(spec).strip():
+            raise GroundTruthError("ground truth '': an empty name; pass 'identity', MAP.txt or SRC.vts,TGT.vts")
+        files = ground_truth_files(spec)
+        gt = load_vts_pair(*files) if len(files) == 2 else load_pairs_file(files[0])
     else:
         raise GroundTruthError(f"ground truth {spec!r}: pass 'identity', MAP.txt or SRC.vts,TGT.vts")
     for name, idx, nv in (("source", gt.src, n_src), ("target", gt.tgt, n_tgt)):
