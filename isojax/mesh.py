@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import os
+import re
 import warnings
 from pathlib import Path
 
@@ -26,6 +27,11 @@ _ZERO_AREA_RTOL = 1e-16
 # How many offending items an error message lists.
 _N_EXAMPLES = 5
 _HINT_CONVERT = "check that it is a valid OFF, PLY, OBJ or STL triangle mesh (e.g. open it in MeshLab and re-export it)"
+_HINT_OFF = "fix the file or re-export it (e.g. open it in MeshLab and save it as OFF)"
+# Coordinates are refused beyond these: areas take fourth powers of coordinate differences, which overflow (or
+# underflow) float64 near 1e77 (1e-77), and every check and distance would silently turn to inf or 0.
+_MAX_COORDINATE = 1e50
+_MIN_EXTENT = 1e-50
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -138,8 +144,11 @@ class Mesh:
             dropped vertex.
         """
         a = np.asarray(idx)
-        if a.size and (a.dtype.kind not in "iu" or a.min() < 0 or a.max() >= self.n_input_vertices):
-            bad = a.ravel()[0] if a.dtype.kind not in "iu" else (a.min() if a.min() < 0 else a.max())
+        if a.size and a.dtype.kind not in "iu":
+            raise MeshError(f"{self.name}: {what} indices have dtype {a.dtype} (e.g. {a.ravel()[0].item()!r}), not "
+                            "integers; pass whole-number vertex indices (0-based)")
+        if a.size and (a.min() < 0 or a.max() >= self.n_input_vertices):
+            bad = a.min() if a.min() < 0 else a.max()
             raise MeshError(f"{self.name}: {what} index {bad} is not a vertex of this mesh (0-based indices below "
                             f"{self.n_input_vertices}); check that the indices belong to this file")
         lookup = np.full(self.n_input_vertices, -1, dtype=np.int64)
@@ -191,18 +200,21 @@ def load_mesh(
 ) -> Mesh:
     """Read a triangle mesh and check that isojax can match it.
 
-    Files are read with ``trimesh.load(path, process=False, maintain_order=True)``: trimesh's processing merges and
-    reorders vertices, and its OBJ reader otherwise drops unreferenced vertices (shifting every later index), either of
-    which would break a ground-truth vertex map. Quads and larger polygons in a file are fan-triangulated by trimesh
-    (vertices untouched). A file that trimesh reads as a ``Scene`` is accepted only if every geometry in it is a
+    OFF files are read by isojax itself (`_read_off`), strictly: the header's vertex and face counts must match the
+    file, and every polygon is fan-triangulated from its first vertex (k - 2 triangles for k corners). Other formats
+    are read with ``trimesh.load(path, process=False, maintain_order=True)``: trimesh's processing merges and reorders
+    vertices, and its OBJ reader otherwise drops unreferenced vertices (shifting every later index), either of which
+    would break a ground-truth vertex map; trimesh fan-triangulates their polygons the same way. Vertices are never
+    reordered. A file that trimesh reads as a ``Scene`` is accepted only if every geometry in it is a
     ``Trimesh``; they are stacked in the scene's order, each with its scene transform applied. STL stores every
     triangle's corners separately, so an STL file always fails the duplicate-vertex check.
 
     Checks, in order (each raises a one-line ``"{name}: {problem}; {fix}"`` error):
 
-    1. the file exists, is not empty and trimesh can read it (`MeshFileError`);
+    1. the file exists, is not empty and can be read (`MeshFileError`);
     2. it is a triangle mesh: faces exist, ``F`` is ``[m, 3]``, ``V`` is a non-empty ``[n, 3]`` (`MeshError`);
-    3. coordinates are finite;
+    3. coordinates are finite, at most 1e50 in absolute value, and the mesh is more than 1e-50 across (beyond that,
+       squared lengths and areas overflow or underflow float64);
     4. face indices are whole numbers in ``[0, n)``;
     5. no degenerate face (a repeated vertex, or area <= 1e-16 * bbox diagonal**2: zero to double precision;
        slivers are kept, they do not change edge-graph distances);
@@ -268,6 +280,8 @@ def _read_file(path: Path, name: str) -> tuple[np.ndarray, np.ndarray | None]:
     if path.stat().st_size == 0:
         raise MeshFileError(f"{name}: empty file (0 bytes); re-export or re-download the mesh")
     ext = path.suffix.lower().lstrip(".")
+    if ext == "off":
+        return _read_off(path, name)
     formats = trimesh.available_formats()
     if ext not in formats:
         what = f"'.{ext}' is not a mesh format trimesh reads" if ext else "no file extension to tell its format by"
@@ -302,6 +316,114 @@ def _read_file(path: Path, name: str) -> tuple[np.ndarray, np.ndarray | None]:
             "export the surface as a triangle mesh (OFF, PLY, OBJ or STL)"
         )
     return loaded.vertices, loaded.faces
+
+
+_OFF_KEYWORD = re.compile(r"^(ST)?C?N?(4)?(n)?OFF$", re.IGNORECASE)
+
+
+def _read_off(path: Path, name: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """Check 1 for an OFF file: ``V`` ``[nv, 3]`` and fan-triangulated ``F`` (``None`` when it has no faces).
+
+    The format: an optional keyword line (``OFF``, ``COFF``, ``NOFF``, ``STOFF``, ...; ``#`` starts a comment), the
+    counts ``nv nf [ne]``, ``nv`` vertex lines ``x y z [more]`` and ``nf`` face lines ``k i_1 ... i_k [colour]``.
+    Anything else is a `MeshFileError` naming the line: a count that is not what the file holds (a truncated file,
+    extra lines), a face with fewer than 3 corners, a value that is not a number, the binary or 4-D variants.
+    """
+    try:
+        text = path.read_bytes().decode("utf-8", errors="replace")
+    except OSError as e:
+        raise MeshFileError(f"{name}: cannot read it ({e.strerror}); check the file's permissions") from None
+    lines = text.splitlines()
+    if "#" in text:
+        lines = [line.split("#", 1)[0] for line in lines]
+    rows = [i for i, line in enumerate(lines) if line and not line.isspace()]  # non-blank lines, 0-based numbers
+
+    def fail(i, problem):
+        where = f"line {i + 1}: " if i is not None else ""
+        raise MeshFileError(f"{name}: not a valid OFF file ({where}{problem}); {_HINT_OFF}")
+
+    if not rows:
+        fail(None, "no header: the file holds only comments or blank lines")
+    head = lines[rows[0]].split()
+    pos = 0
+    keyword = _OFF_KEYWORD.match(head[0])
+    if keyword:
+        if keyword.group(2) or keyword.group(3):
+            fail(rows[0], f"the {head[0]!r} variant, with 4-D or n-D vertices, which isojax does not read")
+        if len(head) > 1 and head[1].upper() == "BINARY":
+            fail(rows[0], "binary OFF, which isojax does not read: save the mesh as ASCII OFF")
+        counts = head[1:]
+        if not counts:
+            pos = 1
+            if len(rows) < 2:
+                fail(rows[0], "the keyword is not followed by the counts line 'vertices faces edges'")
+            counts = lines[rows[1]].split()
+    elif head[0].lstrip("+-").isdigit():
+        counts = head  # the keyword is optional
+    else:
+        fail(rows[0], f"it starts with {head[0][:20]!r}, not the OFF keyword")
+    count_row = rows[pos]
+    try:
+        nv, nf = (int(c) for c in counts[:2])
+        if len(counts) not in (2, 3) or nv < 0 or nf < 0 or (len(counts) == 3 and int(counts[2]) < 0):
+            raise ValueError
+    except ValueError:
+        fail(count_row, f"the counts line {' '.join(counts)[:40]!r} must be 'vertices faces edges', three whole "
+             "numbers")
+    body = rows[pos + 1:]
+    if nv == 0:
+        fail(count_row, "the header announces no vertices")
+    if len(body) < nv + nf:
+        have_v, have_f = min(len(body), nv), max(len(body) - nv, 0)
+        fail(None, f"its header announces {nv} vertices and {nf} faces but the file holds {have_v} vertex and "
+             f"{have_f} face lines: the file is truncated or its counts are wrong")
+    if len(body) > nv + nf:
+        fail(body[nv + nf], f"{len(body) - nv - nf} more line(s) after the {nv} vertices and {nf} faces its header "
+             "announces: its counts are wrong or the file holds extra data")
+
+    vtok = [lines[i].split()[:3] for i in body[:nv]]
+    try:
+        V = np.array(vtok, dtype=np.float64)
+        if V.shape != (nv, 3):
+            raise ValueError
+    except ValueError:
+        for i, t in zip(body[:nv], vtok, strict=True):
+            if len(t) < 3:
+                fail(i, f"a vertex line holds {len(t)} value(s), not x y z")
+            for x in t:
+                try:
+                    float(x)
+                except ValueError:
+                    fail(i, f"{x[:20]!r} is not a number")
+        fail(None, "its vertex coordinates cannot be read as numbers")
+    if nf == 0:
+        return V, None
+
+    ftok = [lines[i].split() for i in body[nv:]]
+    if all(t[0] == "3" for t in ftok):  # the common case, all triangles: vectorised
+        try:
+            return V, np.array([t[1:4] for t in ftok], dtype=np.int64).reshape(nf, 3)
+        except (ValueError, OverflowError):
+            pass  # a short line or a bad index: found and named below
+    F = []
+    for i, t in zip(body[nv:], ftok, strict=True):
+        try:
+            k = int(t[0])
+        except ValueError:
+            fail(i, f"a face line must start with its number of corners, found {t[0][:20]!r}")
+        if k < 3:
+            fail(i, f"a face with {k} corner(s), but a face needs at least 3")
+        if len(t) < 1 + k:
+            fail(i, f"the face announces {k} corners but lists {len(t) - 1}")
+        try:
+            c = [int(x) for x in t[1:1 + k]]
+        except ValueError:
+            fail(i, "face corners must be whole-number vertex indices, found "
+                 f"{next(x for x in t[1:1 + k] if not x.lstrip('+-').isdigit())[:20]!r}")
+        if max(abs(x) for x in c) >= 2**62:
+            fail(i, "a face corner index is far too large for any mesh")
+        F.extend((c[0], c[j], c[j + 1]) for j in range(1, k - 1))  # a fan from the first corner
+    return V, np.array(F, dtype=np.int64).reshape(-1, 3)
 
 
 def _examples(items) -> str:
@@ -409,6 +531,19 @@ def _validate(V, F, name: str, *, largest_component: bool, allow_nonmanifold: bo
         raise MeshError(
             f"{name}: {int(bad_v.sum())} of {n} vertices have NaN or infinite coordinates (e.g. vertices "
             f"{_examples(np.flatnonzero(bad_v))}); fix or remove them (and the faces using them) before matching"
+        )
+
+    big = float(np.abs(V).max())
+    if big > _MAX_COORDINATE:
+        raise MeshError(
+            f"{name}: coordinates as large as {big:.3g} (isojax's limit is {_MAX_COORDINATE:g}: squared lengths and "
+            "areas would overflow double precision); rescale the mesh, e.g. to unit size, before matching"
+        )
+    extent = float(np.ptp(V, axis=0).max())
+    if 0 < extent < _MIN_EXTENT:
+        raise MeshError(
+            f"{name}: the mesh is only {extent:.3g} across (isojax's limit is {_MIN_EXTENT:g}: areas would underflow "
+            "double precision); rescale the mesh, e.g. to unit size, before matching"
         )
 
     # 4. Index range.

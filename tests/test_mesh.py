@@ -7,16 +7,17 @@ Meshes are made in code; files are written to ``tmp_path``. Vertex-order tests w
 from __future__ import annotations
 
 import os
+import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
-from hypothesis import given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from isojax.errors import ComponentError, MeshError, MeshFileError, NonManifoldError
+from isojax.errors import ComponentError, IsojaxError, MeshError, MeshFileError, NonManifoldError
 from isojax.mesh import Mesh, edge_graph, load_mesh
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -239,13 +240,11 @@ def test_file_unknown_format(tmp_path, fname):
 @pytest.mark.parametrize(
     ("fname", "content"),
     [
-        ("garbage.off", "this is not\nan OFF file\n"),
         (
             "truncated.ply",
             "ply\nformat binary_little_endian 1.0\nelement vertex 100\nproperty float x\nend_header\n\x01",
         ),
         ("out_of_range.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n"),
-        ("out_of_range.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 9\n"),
     ],
 )
 def test_file_corrupt(tmp_path, fname, content):
@@ -254,6 +253,167 @@ def test_file_corrupt(tmp_path, fname, content):
     with pytest.raises(MeshFileError) as err:
         load_mesh(path)
     check_message(err, os.fspath(path), "trimesh could not read it", "valid OFF, PLY, OBJ or STL")
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# OFF, read by isojax itself: counts must match, polygons are fan-triangulated, every problem names its line
+
+TRI = "0 0 0\n1 0 0\n0 1 0\n"
+
+
+@pytest.mark.parametrize(
+    ("content", "fragments"),
+    [
+        ("this is not\nan OFF file\n", ["line 1: it starts with 'this', not the OFF keyword"]),
+        ("OFF\n3 2 0\n" + TRI + "3 0 1 2\n", ["announces 3 vertices and 2 faces", "3 vertex and 1 face lines",
+                                             "truncated"]),
+        ("OFF\n5 1 0\n" + TRI + "3 0 1 2\n", ["announces 5 vertices", "truncated"]),
+        ("OFF\n3 1 0\n" + TRI + "3 0 1 2\n3 0 2 1\n", ["line 7: 1 more line(s) after the 3 vertices and 1 faces"]),
+        ("OFF\n3 1 0\n" + TRI + "2 0 1\n", ["line 6: a face with 2 corner(s)"]),
+        ("OFF\n3 1 0\n" + TRI + "4 0 1 2\n", ["line 6: the face announces 4 corners but lists 3"]),
+        ("OFF\n3 1 0\n0 0 0\n1 x 0\n0 1 0\n3 0 1 2\n", ["line 4: 'x' is not a number"]),
+        ("OFF\n3 1 0\n0 0 0\n1 0\n0 1 0\n3 0 1 2\n", ["line 4: a vertex line holds 2 value(s)"]),
+        ("OFF\n3 1 0\n" + TRI + "3 0 1 2.5\n", ["line 6: face corners must be whole-number vertex indices"]),
+        ("OFF\n3 1 0\n" + TRI + "x 0 1 2\n", ["line 6: a face line must start with its number of corners"]),
+        ("OFF\n3 1 0\n" + TRI + "3 0 1 99999999999999999999999\n", ["far too large"]),
+        ("OFF\nthree 1 0\n" + TRI + "3 0 1 2\n", ["line 2: the counts line"]),
+        ("OFF\n3 -1 0\n" + TRI, ["the counts line"]),
+        ("OFF\n", ["not followed by the counts line"]),
+        ("# only a comment\n\n", ["no header"]),
+        ("OFF BINARY\n3 1 0\n", ["binary OFF"]),
+        ("4OFF\n3 1 0\n", ["'4OFF' variant"]),
+        ("OFF\n0 0 0\n", ["announces no vertices"]),
+    ],
+    ids=["no-keyword", "fewer-faces", "fewer-vertices", "extra-lines", "2-gon", "short-face", "bad-coordinate",
+         "short-vertex", "fractional-corner", "bad-corner-count", "huge-index", "bad-counts", "negative-count",
+         "no-counts", "only-comments", "binary", "4d", "no-vertices"],
+)
+def test_off_problems_are_named(tmp_path, content, fragments):
+    path = tmp_path / "bad.off"
+    path.write_text(content)
+    with pytest.raises(MeshFileError) as err:
+        load_mesh(path)
+    check_message(err, os.fspath(path), "not a valid OFF file", "re-export it", *fragments)
+
+
+@pytest.mark.parametrize("k", [4, 5, 6, 8])
+def test_off_polygons_are_fan_triangulated(tmp_path, k):
+    # A convex k-gon lifted into a cone (so the surface is one piece): k - 2 triangles fanned from the first corner.
+    angles = 2 * np.pi * np.arange(k) / k
+    V = np.c_[np.cos(angles), np.sin(angles), np.zeros(k)]
+    V = np.concatenate([V, [[0.0, 0.0, 1.0]]])
+    sides = [[i, (i + 1) % k, k] for i in range(k)]
+    path = tmp_path / "cone.off"
+    path.write_text("OFF\n" + f"{k + 1} {k + 1} 0\n" + "".join(f"{x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in V)
+                    + f"{k} " + " ".join(str(i) for i in range(k - 1, -1, -1)) + " 255 0 0\n"  # base, with a colour
+                    + "".join(f"3 {a} {b} {c}\n" for a, b, c in sides))
+    mesh = load_mesh(path)
+    assert mesh.n_faces == (k - 2) + k
+    np.testing.assert_array_equal(mesh.vertices, V)
+    base = mesh.faces[: k - 2]
+    np.testing.assert_array_equal(base[:, 0], k - 1)  # all from the first corner listed
+    np.testing.assert_allclose(mesh.face_areas[: k - 2].sum(), 0.5 * k * np.sin(2 * np.pi / k))  # the polygon's area
+    assert len(mesh.boundary_edges) == 0
+
+
+@pytest.mark.parametrize(
+    "content",
+    [
+        "OFF 3 1 0\n" + TRI + "3 0 1 2\n",  # counts on the keyword line
+        "3 1 0\n" + TRI + "3 0 1 2\n",  # no keyword (it is optional)
+        "# made by hand\nOFF # keyword\n\n3 1 0 # counts\n0 0 0\n1 0 0 # v1\n\n0 1 0\n3 0 1 2 # face\n",
+        "COFF\n3 1\n0 0 0 255 0 0 255\n1 0 0 0 255 0 255\n0 1 0 0 0 255 255\n3 0 1 2 1 1 1\n",
+        "off\r\n3 1 0\r\n0 0 0\r\n1 0 0\r\n0 1 0\r\n3 0 1 2\r\n",
+    ],
+    ids=["counts-on-keyword-line", "no-keyword", "comments-blank-lines", "coff-colours", "crlf-lowercase"],
+)
+def test_off_variants_are_read(tmp_path, content):
+    path = tmp_path / "ok.off"
+    path.write_text(content)
+    mesh = load_mesh(path)
+    np.testing.assert_array_equal(mesh.vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    np.testing.assert_array_equal(mesh.faces, [[0, 1, 2]])
+
+
+def test_off_face_out_of_range_is_check_4(tmp_path):
+    path = tmp_path / "out_of_range.off"
+    path.write_text("OFF\n3 1 0\n" + TRI + "3 0 1 9\n")
+    with pytest.raises(MeshError) as err:
+        load_mesh(path)
+    check_message(err, os.fspath(path), "face indices out of range (min 0, max 9, but there are 3 vertices)")
+
+
+def test_off_reader_matches_trimesh_on_the_real_meshes(data_dir):
+    from isojax.mesh import _read_off
+
+    files = sorted(data_dir.glob("**/*.off"))
+    assert files
+    for path in files[:: max(1, len(files) // 6)]:  # a few from each data set
+        V, F = _read_off(path, str(path))
+        ref = trimesh.load(path, process=False, maintain_order=True)
+        np.testing.assert_array_equal(V, ref.vertices)
+        np.testing.assert_array_equal(F, ref.faces)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Coordinates too large or too small for double precision
+
+
+@pytest.mark.parametrize(("scale", "fragment"), [(1e60, "coordinates as large as 1e+60"),
+                                                 (1e150, "coordinates as large as 1e+150"),
+                                                 (1e300, "coordinates as large as 1e+300"),
+                                                 (1e-60, "only 1e-60 across"), (1e-200, "only 1e-200 across")])
+def test_extreme_coordinates_are_named(tmp_path, scale, fragment):
+    V, F = tetra()
+    path = write_off(tmp_path / "scaled.off", V * scale, F)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow warnings on the way
+        with pytest.raises(MeshError) as err:
+            load_mesh(path)
+    check_message(err, os.fspath(path), fragment, "rescale the mesh")
+    assert "degenerate" not in str(err.value)
+
+
+def test_moderate_scales_are_fine():
+    V, F = tetra()
+    for scale in (1e-20, 1e-3, 1e3, 1e20):
+        assert np.isclose(load_mesh((V * scale, F)).area, (1.5 + np.sqrt(3) / 2) * scale**2)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Any bytes: a mesh or an IsojaxError, never another exception
+
+_OFF_TOKENS = ["OFF", "COFF", "3", "4", "5", "0", "1", "2", "-1", "1.5", "nan", "inf", "1e400", "1e200", "x", "#",
+               "", "99999999999999999999999", "BINARY", "255"]
+
+
+def _off_like():
+    line = st.lists(st.sampled_from(_OFF_TOKENS), max_size=6).map(" ".join)
+    return st.lists(line, max_size=14).map(lambda lines: "\n".join(lines).encode())
+
+
+def _tetra_off_mutated():
+    base = ("OFF\n4 4 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n").split(" ")
+    return st.lists(st.tuples(st.integers(0, len(base) - 1), st.sampled_from(_OFF_TOKENS)), max_size=3).map(
+        lambda edits: " ".join(tok if all(i != j for j, _ in edits) else dict(edits)[i]
+                               for i, tok in enumerate(base)).encode())
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.one_of(st.binary(max_size=400), _off_like(), _tetra_off_mutated()),
+       ext=st.sampled_from(["off", "obj", "ply", "stl"]))
+def test_fuzz_mesh_loader(data, ext):
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, f"fuzz.{ext}")
+        open(path, "wb").write(data)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # allow_nonmanifold's warning
+                mesh = load_mesh(path, largest_component=True, allow_nonmanifold=True)
+        except IsojaxError as e:
+            assert "\n" not in str(e)
+            return
+        assert mesh.n_faces > 0 and np.isfinite(mesh.vertices).all()
 
 
 @pytest.mark.parametrize(
@@ -463,6 +623,15 @@ def test_open_surface_is_allowed():
     mesh = load_mesh((m.vertices, m.faces[1:]))
     assert len(mesh.boundary_edges) == 3
     np.testing.assert_array_equal(np.sort(mesh.boundary_edges.ravel()), np.sort(np.repeat(m.faces[0], 2)))
+
+
+def test_file_index_must_be_integers():
+    mesh = load_mesh(tetra())
+    with pytest.raises(MeshError) as err:
+        mesh.from_file_index(np.array([1.7, 2.0]), what="base vertex")
+    check_message(err, "<array>", "base vertex indices have dtype float64 (e.g. 1.7), not integers")
+    with pytest.raises(MeshError, match="index -1 is not a vertex"):
+        mesh.from_file_index([0, -1])
 
 
 def test_bad_source_type():
