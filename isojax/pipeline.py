@@ -106,13 +106,19 @@ def sample_pair(geo_src, geo_tgt, config: MatchConfig) -> tuple[Bases, Bases]:
 def given_bases(geo_src, geo_tgt, bases, config: MatchConfig) -> tuple[Bases, Bases]:
     """`Bases` at given ``(source_vertices, target_vertices)`` (input files' vertex order), checked."""
     if not (isinstance(bases, (tuple, list)) and len(bases) == 2):
-        raise ConfigError("bases= must be a pair (source_vertices, target_vertices) of 1-D integer arrays")
+        raise ConfigError(f"bases= {type(bases).__name__}: not a pair; pass (source_vertices, target_vertices), two "
+                          "1-D integer arrays")
     out = []
     for geo, idx in zip((geo_src, geo_tgt), bases, strict=True):
-        idx = np.asarray(idx)
-        if idx.ndim != 1:
-            raise ConfigError(f"{geo.mesh.name}: given base vertices have shape {idx.shape}; pass a 1-D array of "
-                              "vertex indices")
+        try:
+            idx = np.asarray(idx)
+        except (ValueError, TypeError):
+            idx = None
+        # Refused, not truncated or flattened: a float or 2-D array is almost always a mistake (coordinates, a pair).
+        if idx is None or idx.ndim != 1 or (idx.size and idx.dtype.kind not in "iu"):
+            what = "not an array" if idx is None else f"shape {idx.shape}, dtype {idx.dtype}"
+            raise ConfigError(f"{geo.mesh.name}: the given base vertices ({what}) are not a 1-D array of integer "
+                              "vertex indices; pass e.g. np.array([0, 17, 42]) for each shape")
         out.append(bases_from_vertices(geo, geo.mesh.from_file_index(idx, what="base vertex"), config.radius))
     if min(b.n for b in out) <= config.k:
         raise ConfigError(f"{min(b.n for b in out)} given bases is too few for a {config.k}-dimensional embedding; "

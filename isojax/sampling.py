@@ -8,6 +8,8 @@ cover the surface. Hands `Bases` (indices, radius, patch members) to the distanc
 from __future__ import annotations
 
 import dataclasses
+import math
+import warnings
 from typing import Literal
 
 import numpy as np
@@ -15,7 +17,7 @@ import numpy as np
 from .errors import ConfigError
 from .geodesics import MeshGeodesics
 
-__all__ = ["Bases", "sample_bases", "bases_for_count", "bases_from_vertices"]
+__all__ = ["Bases", "sample_bases", "bases_for_count", "bases_from_vertices", "min_radius"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -45,6 +47,31 @@ class Bases:
         return self.patch_indices[self.patch_indptr[i] : self.patch_indptr[i + 1]]
 
 
+def min_radius(geo: MeshGeodesics) -> float:
+    """The smallest patch radius isojax accepts on this mesh: its median edge length, normalised.
+
+    Below it most patches hold their base alone, almost every vertex becomes a base, and distances in units of r blow
+    up (D_iso in the hundreds of thousands of r at r = 1e-9): a radius finer than the mesh is refused, not warned
+    about.
+    """
+    return float(np.median(geo.mesh.edge_lengths)) / geo.diameter
+
+
+def _check_radius(geo: MeshGeodesics, radius) -> None:
+    if not 0.0 < radius < 1.0:
+        raise ConfigError(f"{geo.mesh.name}: radius={radius} must be in (0, 1) (a fraction of the maximum geodesic "
+                          "distance; the paper uses about 0.1)")
+    r_min = min_radius(geo)
+    if radius < r_min:
+        digits = 1 - math.floor(math.log10(r_min))  # two significant digits, rounded up: the suggestion is accepted
+        raise ConfigError(
+            f"{geo.mesh.name}: radius={radius:g} is finer than the mesh (its median edge is {r_min:.3g} of the maximum "
+            "geodesic distance), so almost every vertex would be a base of a one-vertex patch; use a radius of at "
+            f"least {math.ceil(r_min * 10**digits) / 10**digits:g} (the paper uses about 0.1) or ask for a count "
+            "(--n-bases 50)"
+        )
+
+
 def sample_bases(
     geo: MeshGeodesics,
     radius: float,
@@ -68,9 +95,7 @@ def sample_bases(
     Returns:
       `Bases`.
     """
-    if not 0.0 < radius < 1.0:
-        raise ConfigError(f"{geo.mesh.name}: radius={radius} must be in (0, 1) (a fraction of the maximum geodesic "
-                          "distance; the paper uses about 0.1)")
+    _check_radius(geo, radius)
     r_abs = float(radius) * geo.diameter
     nv = geo.n_vertices
     rng = np.random.default_rng(seed)
@@ -132,15 +157,23 @@ def bases_for_count(
     """Base vertices for about ``n_bases`` bases: the radius is searched, the rest is `sample_bases`.
 
     The count falls roughly as 1 / r^2, so each step rescales r by sqrt(count / n_bases), starting from the radius
-    whose disc area is the mesh's area divided by ``n_bases``. It stops within 5% of the goal (or 1 base) and otherwise
-    returns the closest of ``max_iter`` tries.
+    whose disc area is the mesh's area divided by ``n_bases``, and never goes below `min_radius`. It stops within 5% of
+    the goal (or 1 base) and otherwise returns the closest of ``max_iter`` tries, with a warning when that is more than
+    10% off.
+
+    Raises:
+      ConfigError: ``n_bases`` is below ``min_bases`` or above the mesh's vertex count.
     """
     if n_bases < min_bases:
         raise ConfigError(f"n_bases={n_bases} must be at least {min_bases}")
+    if n_bases > geo.n_vertices:
+        raise ConfigError(f"{geo.mesh.name}: n_bases={n_bases} is more than the mesh's {geo.n_vertices:,} vertices; "
+                          "ask for fewer bases (the paper uses about 50)")
+    r_min = max(1e-4, min_radius(geo))
     r = float(np.sqrt(geo.mesh.area / (np.pi * n_bases))) / geo.diameter
     best = None
     for _ in range(max_iter):
-        r = float(np.clip(r, 1e-4, 0.99))
+        r = float(np.clip(r, r_min, 0.99))
         b = sample_bases(geo, r, rule=rule, seed=seed, min_bases=1)
         if best is None or abs(b.n - n_bases) < abs(best.n - n_bases):
             best = b
@@ -149,6 +182,11 @@ def bases_for_count(
         r *= float(np.sqrt(b.n / n_bases))
     if best.n < min_bases:
         raise ConfigError(f"{geo.mesh.name}: no radius gives {n_bases} bases (got {best.n}); ask for more bases")
+    if abs(best.n - n_bases) > max(1, 0.1 * n_bases):
+        why = "the finest radius isojax accepts on this mesh gives no more" if best.n < n_bases else \
+            "no radius found gives fewer"
+        warnings.warn(f"{geo.mesh.name}: n_bases={n_bases} asked, {best.n} bases found (radius {best.radius:.3g}); "
+                      f"{why}", stacklevel=2)
     return best
 
 
@@ -160,10 +198,16 @@ def bases_from_vertices(geo: MeshGeodesics, base_idx, radius: float) -> Bases:
       base_idx: ``[n]`` vertex indices of the mesh (loaded indices), distinct.
       radius: patch radius r (normalised); it sets the patches and the greedy's base neighbors.
     """
-    base_idx = np.asarray(base_idx, dtype=np.int64).reshape(-1)
+    base_idx = np.asarray(base_idx)
+    if base_idx.ndim != 1 or (base_idx.size and base_idx.dtype.kind not in "iu"):
+        raise ConfigError(f"{geo.mesh.name}: base vertices must be a 1-D array of integer vertex indices, got shape "
+                          f"{base_idx.shape} and dtype {base_idx.dtype}; pass each base vertex's index once")
+    base_idx = base_idx.astype(np.int64)
+    _check_radius(geo, radius)
     if base_idx.size and (base_idx.min() < 0 or base_idx.max() >= geo.n_vertices):
-        raise ConfigError(f"{geo.mesh.name}: base vertex {base_idx.max()} is out of range for "
-                          f"{geo.n_vertices} vertices")
+        bad = base_idx.min() if base_idx.min() < 0 else base_idx.max()
+        raise ConfigError(f"{geo.mesh.name}: base vertex {bad} is out of range for {geo.n_vertices} vertices; pass "
+                          f"0-based vertex indices below {geo.n_vertices}")
     if len(np.unique(base_idx)) != len(base_idx):
         raise ConfigError(f"{geo.mesh.name}: the given base vertices repeat; pass each vertex once")
     r_abs = float(radius) * geo.diameter

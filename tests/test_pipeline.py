@@ -151,6 +151,19 @@ def test_every_option_runs(demo):
         isojax.match(demo[0], demo[1], bases=([0, 1, 2], [0, 1, 2]))  # fewer bases than K + 1
 
 
+@pytest.mark.parametrize(
+    ("bases", "fragment"),
+    [((np.arange(10) + 0.5, np.arange(10)), "dtype float64"), ((np.arange(20).reshape(2, 10),) * 2, "shape (2, 10)"),
+     ((np.arange(20).reshape(1, 20),) * 2, "shape (1, 20)"), (([0, [1, 2]], np.arange(10)), "not an array"),
+     (np.arange(10), "not a pair"), ((np.arange(10),), "not a pair")],
+    ids=["float", "2-d", "row", "ragged", "one-array", "one-tuple"],
+)
+def test_given_bases_are_refused_not_truncated_or_flattened(demo, bases, fragment):
+    with pytest.raises(isojax.ConfigError) as info:
+        isojax.match(demo[0], demo[1], bases=bases)
+    assert fragment in str(info.value) and "\n" not in str(info.value)
+
+
 def test_fused_stages_under_vmap_equal_single_calls(demo):
     # Two pairs of different sizes, padded to one size: vmap over the pair axis gives each pair's own results.
     geo = [isojax.MeshGeodesics(m) for m in demo]

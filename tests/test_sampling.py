@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from isojax import ConfigError, MeshGeodesics, load_mesh, sample_bases
-from isojax.sampling import bases_for_count
+from isojax.sampling import bases_for_count, bases_from_vertices, min_radius
 
 RULES = ["random", "lowest", "fps"]
 RADIUS = 0.15
@@ -142,3 +142,43 @@ def test_unknown_rule_raises(geo_blob):
 def test_bases_for_count_below_min_raises(geo_blob):
     with pytest.raises(ConfigError, match="at least"):
         bases_for_count(geo_blob, 1)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Nonsense refused: a radius finer than the mesh, more bases than vertices, float or 2-D base vertices
+
+
+@pytest.mark.parametrize("radius", [1e-9, 1e-4])
+def test_a_radius_finer_than_the_mesh_is_refused(geo_blob, radius):
+    r_min = min_radius(geo_blob)
+    assert r_min == pytest.approx(np.median(geo_blob.mesh.edge_lengths) / geo_blob.diameter)
+    with pytest.raises(ConfigError, match="finer than the mesh") as info:
+        sample_bases(geo_blob, radius)
+    msg = str(info.value)
+    suggested = float(msg.split("use a radius of at least ")[1].split()[0])
+    assert suggested >= r_min and sample_bases(geo_blob, suggested).n > 10  # the suggestion is accepted
+    with pytest.raises(ConfigError, match="finer than the mesh"):
+        bases_from_vertices(geo_blob, [0, 5, 9], radius)
+
+
+def test_n_bases_above_the_vertex_count_is_refused(geo_blob):
+    with pytest.raises(ConfigError, match="n_bases=1000000 is more than the mesh's 642 vertices"):
+        bases_for_count(geo_blob, 10**6)
+
+
+def test_n_bases_that_cannot_be_reached_warns(geo_blob):
+    with pytest.warns(UserWarning, match=r"n_bases=600 asked, \d+ bases found .*the finest radius"):
+        b = bases_for_count(geo_blob, 600)
+    assert b.radius >= min_radius(geo_blob) and b.n < 600
+
+
+@pytest.mark.parametrize(
+    ("base_idx", "fragment"),
+    [(np.array([1.7, 5.2, 9.9]), "dtype float64"), (np.array([[0, 5], [9, 20]]), "shape (2, 2)"),
+     (np.array([True, False]), "dtype bool"), (np.array([0, -3, 5]), "base vertex -3 is out of range")],
+    ids=["float", "2-d", "bool", "negative"],
+)
+def test_given_base_vertices_are_refused_not_truncated(geo_blob, base_idx, fragment):
+    with pytest.raises(ConfigError) as info:
+        bases_from_vertices(geo_blob, base_idx, RADIUS)
+    assert fragment in str(info.value)
