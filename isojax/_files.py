@@ -24,6 +24,9 @@ from .errors import OutputError
 __all__ = ["atomic_write", "check_output", "protect", "remove_temporaries", "commit_count", "json_safe", "json_text"]
 
 TMP_PREFIX, TMP_SUFFIX = ".isojax-", ".tmp"  # short, so any legal file name still has a legal temporary name
+#: What a file inside a protected input folder may be read as: meshes, ground-truth maps, pair lists.
+INPUT_SUFFIXES = frozenset({".off", ".obj", ".ply", ".stl", ".glb", ".gltf", ".dae", ".3mf", ".vts", ".txt", ".map",
+                            ".mat", ".npz", ".npy"})
 
 _lock = threading.Lock()
 _temporaries: set[str] = set()  # temporary files that exist now (or are about to)
@@ -47,8 +50,9 @@ def protect(inputs: dict):
 
     Args:
       inputs: ``{label: path}``, e.g. ``{"the source mesh": "a.off"}``. A file is recognised by its device and inode
-        (so through another path, a hard link or a symbolic link too); a folder protects every file under it. Paths
-        that do not exist are skipped.
+        (so through another path, a hard link or a symbolic link too); a folder protects every file under it that
+        isojax could read as an input (a mesh, a ``.vts``, a ``.txt``: `INPUT_SUFFIXES`), so a report may still be
+        written, and rewritten, inside a dataset folder. Paths that do not exist are skipped.
     """
     entries = []
     for label, path in inputs.items():
@@ -75,7 +79,8 @@ def _input_named_by(st: os.stat_result, real: str) -> tuple[str, str] | None:
     for key, root, label, path in entries:
         if key is not None and key == (st.st_dev, st.st_ino):
             return label, path
-        if key is None and real.startswith(root.rstrip(os.sep) + os.sep):
+        if key is None and real.startswith(root.rstrip(os.sep) + os.sep) and \
+                os.path.splitext(real)[1].lower() in INPUT_SUFFIXES:
             return f"a file in {label}", path
     return None
 

@@ -12,7 +12,7 @@ import threading
 import time
 from contextlib import contextmanager
 
-__all__ = ["StageTimer", "compile_seconds"]
+__all__ = ["StageTimer", "compile_seconds", "stage_listener"]
 
 _COMPILE_EVENTS = (
     "/jax/core/compile/jaxpr_trace_duration",
@@ -23,6 +23,7 @@ _lock = threading.Lock()
 _spans: list[list[float]] = []  # disjoint [start, end] spans, in order
 _total = [0.0]
 _registered = [False]
+_listeners: list = []  # callbacks told of every stage's start and end (see `stage_listener`)
 
 
 def _listener(event: str, start: float, end: float, **_) -> None:
@@ -54,6 +55,24 @@ def compile_seconds() -> float:
     return _total[0]
 
 
+@contextmanager
+def stage_listener(callback):
+    """While in the block, ``callback(event, name)`` is called as each `StageTimer` stage begins (``"start"``) and ends
+    (``"end"``, or ``"error"`` when the stage raised). The CLI uses it for progress lines on long runs and to stop
+    between stages once a signal has arrived; an exception the callback raises on ``"start"`` or ``"end"`` propagates.
+    """
+    _listeners.append(callback)
+    try:
+        yield
+    finally:
+        _listeners.remove(callback)
+
+
+def _notify(event: str, name: str) -> None:
+    for callback in list(_listeners):
+        callback(event, name)
+
+
 class StageTimer:
     """``with timer("stage"): ...`` adds the block's seconds to ``timer.t["stage"]``, less JAX compilation in it,
     which goes to ``timer.t["compile"]``. ``timer.t`` keeps the stages in the order they first ran."""
@@ -64,14 +83,18 @@ class StageTimer:
 
     @contextmanager
     def __call__(self, name: str):
+        _notify("start", name)
         c0, t0 = compile_seconds(), time.perf_counter()
+        ok = False
         try:
             yield
+            ok = True
         finally:
             dt, dc = time.perf_counter() - t0, compile_seconds() - c0
             self.t[name] = self.t.get(name, 0.0) + max(dt - dc, 0.0)
             if dc > 0:
                 self.t["compile"] = self.t.get("compile", 0.0) + dc
+            _notify("end" if ok else "error", name)
 
     def totals(self) -> dict:
         """The stage times and their ``"total"``."""

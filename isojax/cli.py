@@ -1,24 +1,31 @@
 """The command line: ``isojax match`` and ``isojax demo``, a thin layer over `isojax.match` and `isojax.demo`.
 
 Every matching flag sets one `MatchConfig` field and a flag left out is not passed at all, so the defaults live in
-`MatchConfig` alone. Bad input exits with status 2 after one stderr line ``isojax: error: <message>``; a bug exits with
-status 1 and a traceback. The JSON result is written atomically: a failed run leaves no file and clobbers none.
+`MatchConfig` alone. Bad input (a bad flag included) exits with status 2 after one stderr line
+``isojax: error: <message>``; a bug exits with status 1 and a traceback. SIGINT, SIGTERM and SIGHUP stop a run with
+status 128 + the signal's number after one line ``isojax: interrupted by ...``, leaving no temporary file. The JSON
+result is written atomically, only as a regular file and never onto an input (`isojax._files.check_output`): a failed
+or interrupted run leaves no file and clobbers none. A reader that closes stdout early (``| head``) costs nothing:
+printing stops silently and the run ends as it would have.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import io
 import math
 import os
+import signal
 import sys
-import tempfile
+import threading
 import time
 import traceback
 import typing
 import warnings
 from pathlib import Path
 
+from . import _files
 from . import config as _config_module
 from ._files import atomic_write, json_text
 from .config import MatchConfig
@@ -40,6 +47,22 @@ _FLIP_NOTE = "the map reverses orientation: likely a left/right symmetric flip"
 
 class CliError(Exception):
     """Bad input the command line itself finds (an output path that cannot be written)."""
+
+
+class _UsageError(Exception):
+    """A bad command line, as argparse words it (one line); ``prog`` names the (sub)command whose --help helps."""
+
+    def __init__(self, message: str, prog: str):
+        super().__init__(message)
+        self.prog = prog
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, except that a usage error raises `_UsageError` instead of printing the usage and exiting: `main`
+    prints it as one ``isojax: error:`` line."""
+
+    def error(self, message):
+        raise _UsageError(message, self.prog)
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -122,11 +145,12 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``isojax`` argument parser (subcommands ``match`` and ``demo``)."""
     from . import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="isojax",
         description="3D shape correspondence by isometry-driven greedy optimization (Sahillioglu & Yemez 2010): "
         "match base vertices of two nearly isometric triangle meshes.",
-        epilog="Distances are reported in units of r = patch radius. Exit status: 0 success, 2 bad input, 1 a bug.",
+        epilog="Distances are reported in units of r = patch radius. Exit status: 0 success, 2 bad input, 1 a bug, "
+        "128 + N stopped by signal N (130: Ctrl-C).",
     )
     parser.add_argument("--version", action="version", version=f"isojax {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -226,15 +250,18 @@ def _enable_compile_cache() -> None:
 
 def _cmd_match(args: argparse.Namespace) -> int:
     import isojax
+    import isojax.pipeline  # noqa: F401 - JAX and the stages load here, before any stage is timed
+    from isojax._timing import StageTimer
     from isojax.eval.groundtruth import parse_ground_truth
 
     config = _config_from(args)
     with _AtomicJSON(args.output) as out:
         # Load and check both meshes and the ground truth before any costly stage, so bad input fails fast.
-        t0 = time.perf_counter()
-        geo_src, geo_tgt = isojax.prepare(args.source, args.target, config)
-        gt = parse_ground_truth(args.ground_truth, geo_src.mesh.n_input_vertices, geo_tgt.mesh.n_input_vertices)
-        t_load = time.perf_counter() - t0
+        tm = StageTimer()
+        with tm("load"):
+            geo_src, geo_tgt = isojax.prepare(args.source, args.target, config)
+            gt = parse_ground_truth(args.ground_truth, geo_src.mesh.n_input_vertices, geo_tgt.mesh.n_input_vertices)
+        t_load = tm.t["load"]
         _enable_compile_cache()
         result = isojax.match(geo_src, geo_tgt, config, ground_truth=gt)
         d = result.to_dict()
@@ -366,32 +393,22 @@ def format_summary(d: dict, header: str | None = None) -> str:
 class _AtomicJSON:
     """Writes one JSON document to ``path`` atomically (`isojax._files.atomic_write`).
 
-    The destination is checked on entry (its folder exists and takes a new file), so an unwritable path fails before
-    any work; a failed run leaves an existing ``path`` as it was. ``path=None`` writes nothing.
+    The destination is checked on entry (`isojax._files.check_output`: its folder exists and takes a new file, it is
+    not a directory, a special file or an input of the run), so a path that must not be written fails before any
+    work; a failed or interrupted run leaves an existing ``path`` as it was. ``path=None`` writes nothing.
     """
 
     def __init__(self, path):
-        self.path = None if path is None else Path(path)
+        self.path = None if path is None else os.fspath(path)
 
     def __enter__(self):
-        if self.path is None:
-            return self
-        parent = self.path.parent
-        if not parent.is_dir():
-            raise CliError(
-                f"{self.path}: the output directory {parent} does not exist; create it or choose another -o path"
-            )
-        if self.path.is_dir():
-            raise CliError(f"{self.path}: is a directory; pass a file name for -o, e.g. {self.path / 'result.json'}")
-        try:
-            with tempfile.TemporaryFile(dir=parent):
-                pass
-        except OSError as e:
-            raise CliError(f"{self.path}: cannot write in {parent} ({e.strerror}); choose another -o path") from None
+        if self.path is not None:
+            _files.check_output(self.path)
         return self
 
     def write(self, obj) -> None:
         if self.path is not None:
+            _checkpoint()  # a signal that library code swallowed still stops the run before the file appears
             atomic_write(self.path, json_text(obj))
 
     def __exit__(self, *exc):
@@ -406,33 +423,310 @@ def _one_line(msg: str) -> str:
     return " ".join(str(msg).split())
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Runs ``isojax`` with ``argv`` (default: ``sys.argv[1:]``) and returns the exit status: 0, 2 (bad input) or 1."""
-    parser = build_parser()
-    try:
-        args = parser.parse_args(None if argv is None else [os.fspath(a) for a in argv])
-    except SystemExit as e:  # --help, --version, or a usage error (status 2, argparse's own message)
-        return 0 if e.code is None else e.code if isinstance(e.code, int) else 2
-    with warnings.catch_warnings(record=True) as caught:
+class Interrupted(KeyboardInterrupt):
+    """Raised in the main thread when SIGINT, SIGTERM or SIGHUP arrives during `main` (a KeyboardInterrupt, so code
+    that cleans up on Ctrl-C cleans up on the others too)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+class _Signals:
+    """The signal handling of one `main` call: installed first, before anything slow, and removed at the end.
+
+    SIGINT, SIGTERM and SIGHUP each raise `Interrupted` in the main thread and are remembered, so that a signal which
+    library code swallowed (an ``except BaseException`` in an import, a callback whose exceptions Python ignores)
+    still stops the run at the next stage boundary and before the output file appears. A signal that was ignored when
+    isojax started (SIGHUP under nohup, SIGINT in a shell's background job) stays ignored.
+    """
+
+    NAMES = ("SIGINT", "SIGTERM", "SIGHUP")
+
+    def __init__(self):
+        self.received: int | None = None
+        self._raising = False  # armed at the end of __enter__: a signal before that is noted, then raised by check()
+        self._old: dict = {}
+        self._hook = None
+
+    def __enter__(self) -> _Signals:
+        for name in self.NAMES:
+            sig = getattr(signal, name, None)
+            if sig is None:
+                continue
+            try:
+                if signal.getsignal(sig) is signal.SIG_IGN:
+                    continue
+                self._old[sig] = signal.signal(sig, self._handler)
+            except (ValueError, OSError):  # not the main thread: signals are not ours to handle
+                pass
+        self._hook, sys.unraisablehook = sys.unraisablehook, self._unraisable
+        self._raising = True
+        return self
+
+    def _handler(self, signum, frame):
+        if self.received is None:
+            self.received = signum
+        if self._raising:
+            raise Interrupted(signum)
+
+    def _unraisable(self, unraisable):
+        # Our exception, raised where Python cannot propagate it (a gc callback): noted already, acted on at the next
+        # check; printing "Exception ignored in ..." would break the one-line promise.
+        if self.received is not None and isinstance(unraisable.exc_value, KeyboardInterrupt):
+            return
+        self._hook(unraisable)
+
+    def check(self) -> None:
+        """Raise `Interrupted` if a signal has arrived (and was perhaps swallowed)."""
+        if self.received is not None and self._raising:
+            raise Interrupted(self.received)
+
+    def hold(self) -> None:
+        """From now on signals are only noted (while cleaning up and reporting)."""
+        self._raising = False
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            try:
+                signal.signal(sig, old)
+            except (ValueError, OSError):
+                pass
+        sys.unraisablehook = self._hook
+        return False
+
+
+_active_signals: list[_Signals] = []
+
+
+def _checkpoint() -> None:
+    """Stop here if a signal arrived during the current `main` call."""
+    if _active_signals:
+        _active_signals[-1].check()
+
+
+class _QuietPipe:
+    """A text stream that goes quiet, without an error, once its reader has gone (``isojax match ... | head``).
+
+    The file descriptor is then pointed at /dev/null, so Python's own flush at exit cannot fail either.
+    """
+
+    def __init__(self, stream):
+        self._stream = stream
+        self.gone = stream is None
+
+    def write(self, text):
+        if not self.gone:
+            try:
+                return self._stream.write(text)
+            except BrokenPipeError:
+                self._go()
+        return len(text)
+
+    def flush(self):
+        if not self.gone:
+            try:
+                self._stream.flush()
+            except BrokenPipeError:
+                self._go()
+
+    def _go(self):
+        self.gone = True
         try:
+            null = os.open(os.devnull, os.O_WRONLY)
+            try:
+                os.dup2(null, self._stream.fileno())
+            finally:
+                os.close(null)
+        except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+            pass
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+#: Seconds a stage of ``isojax match`` runs before a progress line says what it is doing.
+PROGRESS_DELAY = 2.0
+_STAGE_LABELS = {
+    "load": "loading and checking the meshes",
+    "diameter": "maximum geodesic distance (Dijkstra)",
+    "sampling": "sampling the base vertices",
+    "base_geodesics": "geodesics between the bases (Dijkstra)",
+    "spectral": "spectral embedding and sign flips",
+    "assignment": "initial matching (Hungarian)",
+    "greedy": "greedy refinement",
+    "orientation": "orientation check",
+    "ground_truth": "scoring against the ground truth",
+}
+
+
+class _Progress:
+    """Progress lines on stderr for the slow stages of a run: ``isojax: <stage>...`` once a stage has run for
+    `PROGRESS_DELAY` seconds (from a timer thread, so it may come late while Dijkstra holds the GIL), then
+    ``isojax: <stage>: done in T s``. Quick stages print nothing; so does a disabled one (``-q``)."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self._lock = threading.Lock()
+        self._started: dict[str, tuple[float, threading.Timer | None]] = {}
+        self._announced: set[str] = set()
+
+    def __call__(self, event: str, name: str) -> None:
+        if not self.enabled:
+            return
+        if event == "start":
+            timer = threading.Timer(PROGRESS_DELAY, self._announce, args=(name,))
+            timer.daemon = True
+            self._started[name] = (time.perf_counter(), timer)
+            timer.start()
+            return
+        t0, timer = self._started.pop(name, (None, None))
+        if timer is not None:
+            timer.cancel()
+        with self._lock:
+            announced = name in self._announced
+            self._announced.discard(name)
+        if t0 is not None and event == "end" and (announced or time.perf_counter() - t0 >= PROGRESS_DELAY):
+            print(f"isojax: {_STAGE_LABELS.get(name, name)}: done in {time.perf_counter() - t0:.1f} s",
+                  file=sys.stderr, flush=True)
+
+    def _announce(self, name: str) -> None:
+        with self._lock:
+            if name not in self._started:
+                return
+            self._announced.add(name)
+        print(f"isojax: {_STAGE_LABELS.get(name, name)}...", file=sys.stderr, flush=True)
+
+    def stop(self) -> None:
+        for _, timer in self._started.values():
+            if timer is not None:
+                timer.cancel()
+        self._started.clear()
+
+
+def _inputs(args: argparse.Namespace) -> dict:
+    """``{label: path}`` of every file or folder the command reads, which no output may replace."""
+    from .eval.groundtruth import ground_truth_files
+
+    named = {"the source mesh": "source", "the target mesh": "target", "the dataset folder": "dataset",
+             "the pairs file": "pairs"}
+    inputs = {label: getattr(args, attr) for label, attr in named.items() if getattr(args, attr, None)}
+    files = ground_truth_files(getattr(args, "ground_truth", None))
+    for i, f in enumerate(files):
+        inputs["the ground-truth file" + ("" if len(files) == 1 else (" (source)", " (target)")[i])] = f
+    return inputs
+
+
+#: Environment variables that choose JAX's backend; when one is set, `main` starts the backend before any work.
+_JAX_PLATFORM_VARS = ("JAX_PLATFORMS", "JAX_PLATFORM_NAME")
+
+
+def _check_jax_platform() -> None:
+    chosen = [(v, os.environ[v]) for v in _JAX_PLATFORM_VARS if os.environ.get(v, "").strip()]
+    if not chosen:
+        return
+    import jax
+
+    try:
+        jax.devices()
+    except Exception as e:  # noqa: BLE001 - JAX raises RuntimeError, or a bare AssertionError for a missing plugin
+        var, value = chosen[0]
+        reason = _one_line(e)[:160] or type(e).__name__
+        raise CliError(f"{var}={value}: JAX cannot start that backend ({reason}); unset {var} or set it to cpu, or "
+                       "install JAX for that device (e.g. pip install 'jax[cuda12]')") from None
+
+
+def _is_jax_backend_error(e: BaseException) -> bool:
+    return isinstance(e, RuntimeError) and "Unable to initialize backend" in str(e)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs ``isojax`` with ``argv`` (default: ``sys.argv[1:]``) and returns the exit status: 0, 2 (bad input), 1 (a
+    bug) or 128 + N (stopped by signal N)."""
+    commits = _files.commit_count()
+    out, err = sys.stdout, sys.stderr
+    with _Signals() as signals:  # first: a Ctrl-C during anything below, imports included, is already ours
+        try:
+            _active_signals.append(signals)
+            sys.stdout, sys.stderr = _QuietPipe(out), _QuietPipe(err)
+            return _main(argv, signals, commits)
+        except KeyboardInterrupt as e:  # one that arrived outside _main's own handling
+            return _interrupted(signals, getattr(e, "signum", None), commits)
+        finally:
+            signals.hold()
+            if signals in _active_signals:
+                _active_signals.remove(signals)
+            for stream in (sys.stdout, sys.stderr):
+                if isinstance(stream, _QuietPipe):
+                    stream.flush()
+            sys.stdout, sys.stderr = out, err
+
+
+def _interrupted(signals: _Signals, signum: int | None, commits: int) -> int:
+    signals.hold()
+    _files.remove_temporaries()
+    signum = signum or signals.received or signal.SIGINT
+    written = "after writing its output" if _files.commit_count() > commits else "before writing anything"
+    print(f"isojax: interrupted by {signal.Signals(signum).name} {written}", file=sys.stderr)
+    return 128 + int(signum)
+
+
+def _main(argv, signals: _Signals, commits: int) -> int:
+    progress = _Progress(enabled=False)
+
+    def on_stage(event: str, name: str) -> None:
+        if event != "error":
+            signals.check()
+        progress(event, name)
+
+    try:
+        signals.check()  # one that arrived while the handlers were being installed
+        from ._timing import stage_listener
+
+        argv = sys.argv[1:] if argv is None else [os.fspath(a) for a in argv]
+        parser = build_parser()
+        try:
+            args = parser.parse_args(argv)
+        except SystemExit as e:  # --help or --version
+            return 0 if e.code is None else e.code if isinstance(e.code, int) else 2
+        progress.enabled = args.command == "match" and not args.quiet
+        with warnings.catch_warnings(record=True) as caught, stage_listener(on_stage), _files.protect(_inputs(args)):
+            _check_jax_platform()
             status = args.run(args)
-        except (IsojaxError, CliError) as e:
+            signals.check()  # a signal that library code swallowed still counts
+    except _UsageError as e:
+        command = next((a for a in argv if a in ("match", "demo", "evaluate")), None)
+        prog = f"isojax {command}" if e.prog == "isojax" and command else e.prog
+        print(f"isojax: error: {_one_line(e)}; see '{prog} --help'", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as e:  # Interrupted, or a Ctrl-C before our handler existed
+        return _interrupted(signals, getattr(e, "signum", None), commits)
+    except BaseException as e:
+        if signals.received is not None:  # the signal surfaced as another exception (e.g. a failed import)
+            return _interrupted(signals, None, commits)
+        if isinstance(e, (IsojaxError, CliError)):
             print(f"isojax: error: {_one_line(e)}", file=sys.stderr)
             return 2
-        except OSError as e:
+        if isinstance(e, OSError):
             where = f"{e.filename}: " if e.filename else ""
             print(f"isojax: error: {_one_line(where + (e.strerror or str(e)))}", file=sys.stderr)
             return 2
-        except KeyboardInterrupt:
-            print("isojax: interrupted", file=sys.stderr)
-            return 130
-        except Exception:
-            traceback.print_exc()
-            print(
-                "isojax: internal error (a bug in isojax); please report it with the command line above",
-                file=sys.stderr,
-            )
-            return 1
+        if isinstance(e, MemoryError):
+            print("isojax: error: out of memory; use fewer bases (a larger --radius or a smaller --n-bases) or smaller "
+                  "meshes", file=sys.stderr)
+            return 2
+        if _is_jax_backend_error(e):
+            print(f"isojax: error: JAX cannot start its backend ({_one_line(e)[:160]}); check JAX_PLATFORMS and the "
+                  "installed JAX (unset JAX_PLATFORMS or set it to cpu)", file=sys.stderr)
+            return 2
+        if not isinstance(e, Exception):  # SystemExit and the like
+            raise
+        traceback.print_exc()
+        print("isojax: internal error (a bug in isojax); please report it with the command line above",
+              file=sys.stderr)
+        return 1
+    finally:
+        progress.stop()
     seen = set()
     for w in caught:
         msg = _one_line(w.message)

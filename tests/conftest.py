@@ -8,6 +8,7 @@ have no ties. Tests that need a fresh `MeshGeodesics` (cache counting) build the
 from __future__ import annotations
 
 import os
+import stat
 from pathlib import Path
 
 import jax
@@ -117,6 +118,18 @@ def geo_blob(blob):
 
 # ---------------------------------------------------------------------------------------------------------------------
 # Data and configuration
+
+
+@pytest.fixture(scope="session")
+def char_device(tmp_path_factory) -> str:
+    """A character device for output-safety tests to refuse. As root, a null device made in a temporary folder, never
+    /dev/null itself: should the check ever regress, a root test run must not replace the system's /dev/null (an old
+    version of isojax did). Otherwise /dev/null, which a non-root process cannot replace."""
+    if os.geteuid() != 0:
+        return "/dev/null"
+    path = tmp_path_factory.mktemp("dev") / "null"
+    os.mknod(path, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+    return str(path)
 
 
 @pytest.fixture(scope="session")

@@ -53,8 +53,8 @@ def test_missing_folder_directory_and_bad_names(tmp_path):
     refused(tmp_path / "file" / "out.json", "Not a directory")
 
 
-def test_special_files_are_refused(tmp_path):
-    refused("/dev/null", "a character device", "only regular files")
+def test_special_files_are_refused(tmp_path, char_device):
+    refused(char_device, "a character device", "only regular files")
     os.mkfifo(tmp_path / "fifo")
     refused(tmp_path / "fifo", "a named pipe")
 
@@ -75,8 +75,11 @@ def test_inputs_are_never_outputs_by_any_path(tmp_path, monkeypatch):
     os.link(mesh, tmp_path / "hard.off")
     os.symlink(mesh, tmp_path / "soft.json")
     folder = tmp_path / "dataset"
-    folder.mkdir()
+    (folder / "report").mkdir(parents=True)
     (folder / "b.off").write_text("b")
+    (folder / "corres").mkdir()
+    (folder / "corres" / "b.vts").write_text("1")
+    (folder / "report" / "summary.md").write_text("old report")
     monkeypatch.chdir(tmp_path)
     with protect({"the source mesh": "a.off", "the dataset folder": folder, "a missing input": "nowhere.off"}):
         refused("a.off", "is the source mesh of this run (a.off)", "never writes onto its inputs")
@@ -84,6 +87,8 @@ def test_inputs_are_never_outputs_by_any_path(tmp_path, monkeypatch):
         refused("hard.off", "the source mesh")  # a hard link is the same file
         refused("soft.json", "a symbolic link to", "the source mesh")
         refused(folder / "b.off", "a file in the dataset folder")
+        refused(folder / "corres" / "b.vts", "a file in the dataset folder")
+        atomic_write(folder / "report" / "summary.md", "new report")  # what isojax writes, not reads
         with pytest.raises(OutputError, match="the source mesh"):
             atomic_write("a.off", "{}")
         assert check_output(folder / "new.json")  # a new file beside the inputs is fine
@@ -106,13 +111,13 @@ def test_a_symbolic_link_is_written_through(tmp_path):
     assert target.read_text() == "new"
 
 
-def test_a_dangling_link_creates_its_target_and_links_to_special_files_are_refused(tmp_path):
+def test_a_dangling_link_creates_its_target_and_links_to_special_files_are_refused(tmp_path, char_device):
     link = tmp_path / "dangling.json"
     link.symlink_to(tmp_path / "later.json")
     atomic_write(link, "made")
     assert (tmp_path / "later.json").read_text() == "made" and link.is_symlink()
-    (tmp_path / "null.json").symlink_to("/dev/null")
-    refused(tmp_path / "null.json", "a symbolic link to /dev/null", "a character device")
+    (tmp_path / "null.json").symlink_to(char_device)
+    refused(tmp_path / "null.json", f"a symbolic link to {char_device}", "a character device")
     (tmp_path / "away.json").symlink_to(tmp_path / "no" / "such.json")
     refused(tmp_path / "away.json", "does not exist")
     (tmp_path / "loop1").symlink_to(tmp_path / "loop2")
