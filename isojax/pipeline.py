@@ -44,6 +44,7 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
     Returns:
       `MatchResult`.
     """
+    _check_config(config)
     tm = StageTimer()
     with tm("load"):
         geo_src, geo_tgt = prepare(source, target, config)
@@ -81,6 +82,8 @@ def prepare(source, target, config: MatchConfig = MatchConfig(), *, workers: int
     Returns:
       ``(geo_src, geo_tgt)``, `MeshGeodesics` (given ones are passed through).
     """
+    _check_config(config)
+
     def geodesics(x):
         if isinstance(x, MeshGeodesics):
             return x
@@ -88,6 +91,12 @@ def prepare(source, target, config: MatchConfig = MatchConfig(), *, workers: int
         return MeshGeodesics(mesh, workers=workers)
 
     return geodesics(source), geodesics(target)
+
+
+def _check_config(config) -> None:
+    if not isinstance(config, MatchConfig):
+        raise ConfigError(f"config={config!r:.80}: not a MatchConfig; pass isojax.MatchConfig(...), e.g. "
+                          "MatchConfig(radius=0.1)")
 
 
 def sample_pair(geo_src, geo_tgt, config: MatchConfig) -> tuple[Bases, Bases]:

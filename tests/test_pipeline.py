@@ -151,6 +151,14 @@ def test_every_option_runs(demo):
         isojax.match(demo[0], demo[1], bases=([0, 1, 2], [0, 1, 2]))  # fewer bases than K + 1
 
 
+def test_config_must_be_a_match_config(demo):
+    for bad in ({"radius": 0.1}, "paper", None):
+        with pytest.raises(isojax.ConfigError, match="not a MatchConfig"):
+            isojax.match(demo[0], demo[1], bad)
+        with pytest.raises(isojax.ConfigError, match="not a MatchConfig"):
+            isojax.prepare(demo[0], demo[1], bad)
+
+
 @pytest.mark.parametrize(
     ("bases", "fragment"),
     [((np.arange(10) + 0.5, np.arange(10)), "dtype float64"), ((np.arange(20).reshape(2, 10),) * 2, "shape (2, 10)"),
