@@ -277,6 +277,9 @@ def _read_file(path: Path, name: str) -> tuple[np.ndarray, np.ndarray | None]:
         raise MeshFileError(f"{name}: no such file; check the path (relative paths start at {os.getcwd()})")
     if path.is_dir():
         raise MeshFileError(f"{name}: is a directory, not a mesh file; pass the path of an OFF, PLY, OBJ or STL file")
+    if not path.is_file():  # a device, a pipe, a socket: reading one could block or never end
+        raise MeshFileError(f"{name}: not a regular file (a device, pipe or socket); pass the path of an OFF, PLY, OBJ "
+                            "or STL file")
     if path.stat().st_size == 0:
         raise MeshFileError(f"{name}: empty file (0 bytes); re-export or re-download the mesh")
     ext = path.suffix.lower().lstrip(".")

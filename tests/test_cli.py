@@ -358,6 +358,7 @@ def write_bad_files(tmp: Path, pair, src: Path, device: str) -> None:
     (tmp / "link_to_null.json").symlink_to(device)
     (tmp / "link_loop.json").symlink_to(tmp / "link_loop.json")
     os.mkfifo(tmp / "fifo.json")
+    os.mkfifo(tmp / "pipe.off")
     (tmp / "readonly.json").write_text("keep me\n")
     (tmp / "readonly.json").chmod(0o444)
     (tmp / "previous.json").write_text("previous result\n")
@@ -371,6 +372,8 @@ BAD = {
     # the meshes
     "missing file": ("match {t}/nope.off {tgt}", "no such file"),
     "empty file": ("match {t}/empty.off {tgt}", "empty file"),
+    "source is a pipe": ("match {t}/pipe.off {tgt}", "not a regular file"),
+    "ground truth is a folder": ("match {src} {tgt} --ground-truth {t}/adir", "is a directory"),
     "corrupt file": ("match {t}/garbage.off {tgt}", "garbage.off"),
     "point cloud ply": ("match {t}/cloud.ply {tgt}", "point cloud"),
     "point cloud obj": ("match {src} {t}/cloud.obj", "point cloud"),

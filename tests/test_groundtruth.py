@@ -127,8 +127,11 @@ def test_missing_file_raises(tmp_path):
     with pytest.raises(GroundTruthError, match="not found") as info:
         read_vts(tmp_path / "nowhere.vts")
     assert "nowhere.vts" in str(info.value)
-    with pytest.raises(GroundTruthError, match="not found"):
+    with pytest.raises(GroundTruthError, match="is a directory"):
         load_pairs_file(tmp_path)  # a directory is not a file
+    os.mkfifo(tmp_path / "pipe.vts")
+    with pytest.raises(GroundTruthError, match="not a regular file"):
+        read_vts(tmp_path / "pipe.vts")
 
 
 @pytest.mark.parametrize("value", ["nan", "1.5", "inf", "-inf", "x", "0x10", "1e400"])

@@ -212,6 +212,15 @@ def test_file_is_directory(tmp_path):
     check_message(err, os.fspath(tmp_path), "directory", "OFF")
 
 
+def test_file_special(tmp_path, char_device):
+    os.mkfifo(tmp_path / "pipe.off")  # reading it would block forever
+    (tmp_path / "dev.off").symlink_to(char_device)
+    for path in (tmp_path / "pipe.off", tmp_path / "dev.off"):
+        with pytest.raises(MeshFileError) as err:
+            load_mesh(path)
+        check_message(err, os.fspath(path), "not a regular file")
+
+
 def test_file_empty(tmp_path):
     path = tmp_path / "empty.obj"
     path.touch()

@@ -92,6 +92,10 @@ def _read_ints(path, what: str) -> np.ndarray:
     is not a whole number (``1.5``, ``nan``, ``inf``, ``x``), rows of different lengths, no rows, an absurd index.
     """
     path = Path(path)
+    if path.is_dir():
+        raise GroundTruthError(f"{path}: is a directory, not a {what} file; pass the path of the file")
+    if path.exists() and not path.is_file():
+        raise GroundTruthError(f"{path}: not a regular file (a device, pipe or socket); pass the path of a {what} file")
     if not path.is_file():
         raise GroundTruthError(f"{path}: {what} file not found; check the path")
     try:
