@@ -53,6 +53,15 @@ def test_missing_folder_directory_and_bad_names(tmp_path):
     refused(tmp_path / "file" / "out.json", "Not a directory")
 
 
+def test_a_folder_that_takes_no_new_file_is_refused(tmp_path, monkeypatch):
+    # (Simulated: as root every folder takes a file.)
+    def refuse(folder):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(_files, "_create_temporary", refuse)
+    refused(tmp_path / "out.json", f"cannot write in {tmp_path} (Permission denied)")
+
+
 def test_special_files_are_refused(tmp_path, char_device):
     refused(char_device, "a character device", "only regular files")
     os.mkfifo(tmp_path / "fifo")
