@@ -321,7 +321,7 @@ def _read_file(path: Path, name: str) -> tuple[np.ndarray, np.ndarray | None]:
     return loaded.vertices, loaded.faces
 
 
-_OFF_KEYWORD = re.compile(r"^(ST)?C?N?(4)?(n)?OFF$", re.IGNORECASE)
+_OFF_KEYWORD = re.compile(r"^(ST)?C?N?(4)?(n)?(OFF|off)$")
 
 
 def _read_off(path: Path, name: str) -> tuple[np.ndarray, np.ndarray | None]:
@@ -418,11 +418,12 @@ def _read_off(path: Path, name: str) -> tuple[np.ndarray, np.ndarray | None]:
             fail(i, f"a face with {k} corner(s), but a face needs at least 3")
         if len(t) < 1 + k:
             fail(i, f"the face announces {k} corners but lists {len(t) - 1}")
-        try:
-            c = [int(x) for x in t[1:1 + k]]
-        except ValueError:
-            fail(i, "face corners must be whole-number vertex indices, found "
-                 f"{next(x for x in t[1:1 + k] if not x.lstrip('+-').isdigit())[:20]!r}")
+        c = []
+        for x in t[1:1 + k]:
+            try:
+                c.append(int(x))
+            except ValueError:
+                fail(i, f"face corners must be whole-number vertex indices, found {x[:20]!r}")
         if max(abs(x) for x in c) >= 2**62:
             fail(i, "a face corner index is far too large for any mesh")
         F.extend((c[0], c[j], c[j + 1]) for j in range(1, k - 1))  # a fan from the first corner

@@ -283,6 +283,8 @@ TRI = "0 0 0\n1 0 0\n0 1 0\n"
         ("OFF\n3 1 0\n0 0 0\n1 x 0\n0 1 0\n3 0 1 2\n", ["line 4: 'x' is not a number"]),
         ("OFF\n3 1 0\n0 0 0\n1 0\n0 1 0\n3 0 1 2\n", ["line 4: a vertex line holds 2 value(s)"]),
         ("OFF\n3 1 0\n" + TRI + "3 0 1 2.5\n", ["line 6: face corners must be whole-number vertex indices"]),
+        ("OFF\n4 1 0\n" + TRI + "0 0 1\n4 0 1 2 \u00b2\n", ["line 7: face corners must be whole-number"]),
+        ("nOFF\n3\n3 1 0\n" + TRI + "3 0 1 2\n", ["'nOFF' variant"]),
         ("OFF\n3 1 0\n" + TRI + "x 0 1 2\n", ["line 6: a face line must start with its number of corners"]),
         ("OFF\n3 1 0\n" + TRI + "3 0 1 99999999999999999999999\n", ["far too large"]),
         ("OFF\nthree 1 0\n" + TRI + "3 0 1 2\n", ["line 2: the counts line"]),
@@ -294,7 +296,8 @@ TRI = "0 0 0\n1 0 0\n0 1 0\n"
         ("OFF\n0 0 0\n", ["announces no vertices"]),
     ],
     ids=["no-keyword", "fewer-faces", "fewer-vertices", "extra-lines", "2-gon", "short-face", "bad-coordinate",
-         "short-vertex", "fractional-corner", "bad-corner-count", "huge-index", "bad-counts", "negative-count",
+         "short-vertex", "fractional-corner", "unicode-digit-corner", "n-d", "bad-corner-count", "huge-index",
+         "bad-counts", "negative-count",
          "no-counts", "only-comments", "binary", "4d", "no-vertices"],
 )
 def test_off_problems_are_named(tmp_path, content, fragments):
@@ -392,8 +395,8 @@ def test_moderate_scales_are_fine():
 # ---------------------------------------------------------------------------------------------------------------------
 # Any bytes: a mesh or an IsojaxError, never another exception
 
-_OFF_TOKENS = ["OFF", "COFF", "3", "4", "5", "0", "1", "2", "-1", "1.5", "nan", "inf", "1e400", "1e200", "x", "#",
-               "", "99999999999999999999999", "BINARY", "255"]
+_OFF_TOKENS = ["OFF", "COFF", "nOFF", "3", "4", "5", "0", "1", "2", "-1", "1.5", "nan", "inf", "1e400", "1e200", "x",
+               "#", "", "99999999999999999999999", "BINARY", "255", "\u00b2", "\u0661", "1_0", "+2"]
 
 
 def _off_like():
