@@ -83,8 +83,10 @@ def _threshold_channels(D_src, D_tgt, ms, mt, width, n_thresholds):
     # taken on n_thresholds points, every term has the GW decomposition. The grid reaches 6 w past both ends, so the
     # tails are saturated, and its spacing h must stay below about 2 w: the logistic's Fourier transform makes the
     # ripple of the sum fall like exp(-2 pi^2 w / h).
-    dmax = jnp.maximum(jnp.max(jnp.where(ms[:, None] & ms[None, :], D_src, 0.0)),
-                       jnp.max(jnp.where(mt[:, None] & mt[None, :], D_tgt, 0.0)))
+    # The grid only has to cover the distances; the integral does not depend on where it lies, so its placement
+    # carries no gradient.
+    dmax = jax.lax.stop_gradient(jnp.maximum(jnp.max(jnp.where(ms[:, None] & ms[None, :], D_src, 0.0)),
+                                             jnp.max(jnp.where(mt[:, None] & mt[None, :], D_tgt, 0.0))))
     lo, hi = -6.0 * width, dmax + 6.0 * width
     h = (hi - lo) / n_thresholds
     t = lo + (jnp.arange(n_thresholds, dtype=D_src.dtype) + 0.5) * h
