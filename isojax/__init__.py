@@ -68,3 +68,14 @@ from .signflip import sign_flip_scores as sign_flip_scores
 from .signflip import sign_patterns as sign_patterns
 
 __version__ = "0.1.0"
+
+# The differentiable branch: soft D_iso on couplings, the annealed solver, base distances differentiable in the
+# vertices. (Kept below the version as one block so it merges with the package's own imports untouched.)
+from .soft import SoftMatchResult as SoftMatchResult  # noqa: E402
+from .soft import soft_d_iso as soft_d_iso  # noqa: E402
+from .soft import soft_match as soft_match  # noqa: E402
+from .soft import soft_refine as soft_refine  # noqa: E402
+from .soft import soft_v_iso as soft_v_iso  # noqa: E402
+from .soft import spectral_cost as spectral_cost  # noqa: E402
+from .soft_paths import TreePaths as TreePaths  # noqa: E402
+from .soft_paths import tree_paths as tree_paths  # noqa: E402

@@ -13,24 +13,73 @@ from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .assignment import hungarian, l2_cost
 from .cost import d_iso as _d_iso
 from .embedding import spectral_embedding
+from .errors import ConfigError
 from .greedy import greedy
 from .signflip import sign_flip_scores, sign_patterns
 
-__all__ = ["Loss", "SoftMatchResult", "tensor_product", "soft_d_iso", "soft_v_iso", "spectral_cost", "soft_match"]
+__all__ = [
+    "Loss",
+    "SoftMatchResult",
+    "tensor_product",
+    "soft_d_iso",
+    "soft_v_iso",
+    "spectral_cost",
+    "soft_match",
+    "soft_init",
+    "soft_refine",
+]
 
 Loss = Literal["l1", "charbonnier", "thresholds", "l2"]
 _LOSSES = ("l1", "charbonnier", "thresholds", "l2")
 _STATIC = ("loss", "n_thresholds")
+_BLOCK = 2**17  # floats per step of the pairwise (l1, Charbonnier) product
 
 
 def _masks(n, m, mask_src, mask_tgt):
     ms = jnp.ones(n, bool) if mask_src is None else mask_src
     mt = jnp.ones(m, bool) if mask_tgt is None else mask_tgt
     return ms, mt
+
+
+def _known(*xs) -> bool:
+    """Whether the values are at hand (not traced under jit, vmap or grad), so they can be checked."""
+    return not any(isinstance(x, jax.core.Tracer) for x in xs if x is not None)
+
+
+def check_inputs(D_src, D_tgt, mask_src=None, mask_tgt=None, P=None, loss: str | None = None) -> None:
+    """Raise `ConfigError` with a one-line message for inputs the kernels cannot use.
+
+    Shapes and options are always checked; values (finite distances on the real bases) only where they are known,
+    i.e. outside jit, vmap and grad: a traced call checks its shapes and trusts its values.
+    """
+    for name, D in (("D_src", D_src), ("D_tgt", D_tgt)):
+        shape = tuple(jnp.shape(D))
+        if len(shape) != 2 or shape[0] != shape[1] or shape[0] == 0:
+            raise ConfigError(f"{name}: expected a non-empty square [n, n] matrix of base-to-base distances, got "
+                              f"shape {shape}; pass e.g. MatchResult.{name}")
+    n, m = jnp.shape(D_src)[0], jnp.shape(D_tgt)[0]
+    for name, mask, size, of in (("mask_src", mask_src, n, "D_src"), ("mask_tgt", mask_tgt, m, "D_tgt")):
+        if mask is not None and tuple(jnp.shape(mask)) != (size,):
+            raise ConfigError(f"{name}: shape {tuple(jnp.shape(mask))} does not match the {size} rows of {of}; pass "
+                              f"one bool per base, True for real ones")
+    if P is not None and tuple(jnp.shape(P)) != (n, m):
+        raise ConfigError(f"P: shape {tuple(jnp.shape(P))} does not match [n, m] = [{n}, {m}] of D_src and D_tgt; "
+                          f"pass one row per source base and one column per target base")
+    if loss is not None and loss not in _LOSSES:
+        raise ConfigError(f"loss={loss!r} is not one of {', '.join(map(repr, _LOSSES))}; 'l1' is the paper's")
+    for name, D, mask in (("D_src", D_src, mask_src), ("D_tgt", D_tgt, mask_tgt)):
+        if _known(D, mask):
+            D = np.asarray(D)
+            real = np.ones(len(D), bool) if mask is None else np.asarray(mask, bool)
+            bad = int(np.sum(~np.isfinite(D[np.ix_(real, real)])))
+            if bad:
+                raise ConfigError(f"{name}: {bad} distances between real bases are NaN or infinite; distances must "
+                                  f"be finite (one connected mesh), and padding must be masked out")
 
 
 def _clean(P, D_src, D_tgt, ms, mt):
@@ -52,20 +101,27 @@ def _elementwise(loss, width):
         return _abs
     if loss == "charbonnier":
         return lambda x: jnp.sqrt(x * x + width * width) - width
-    raise ValueError(f"loss={loss!r} must be one of {', '.join(_LOSSES)}")
+    raise ConfigError(f"loss={loss!r} is not one of {', '.join(map(repr, _LOSSES))}; 'l1' is the paper's")
 
 
 def _product_pairwise(P, D_src, D_tgt, f):
-    # G_ij = sum_kl P_kl f(D_src[i,k] - D_tgt[j,l]) has no low-rank form for |.|: it is summed over one source base k
-    # at a time, so [n, m, m] floats live at once, never n^2 m^2 (a loop over k beat blocks of k and blocks of i on
-    # CPU). The step is rematerialised in the backward pass, so reverse mode stores no n^2 m^2 residuals either.
+    # G_ij = sum_kl P_kl f(D_src[i,k] - D_tgt[j,l]) has no low-rank form for |.|. It is summed over one source base k
+    # at a time for a block of rows i, so at most _BLOCK floats live at once, never n^2 m^2 (n m^2 at once spills the
+    # CPU's caches from about 64 bases on, and is memory nobody needs at 400). The step is rematerialised in the
+    # backward pass, so reverse mode stores no n^2 m^2 residuals either.
     n, m = P.shape
+    rows = max(1, min(n, _BLOCK // (m * m)))
+    n_blocks = -(-n // rows)
+    X = jnp.pad(D_src, ((0, n_blocks * rows - n), (0, 0))).reshape(n_blocks, rows, n)
 
-    @jax.checkpoint
-    def term(k):
-        return jnp.einsum("ijl,l->ij", f(D_src[:, k, None, None] - D_tgt[None, :, :]), P[k])
+    def block(x):
+        @jax.checkpoint
+        def term(k):
+            return jnp.einsum("ijl,l->ij", f(x[:, k, None, None] - D_tgt[None, :, :]), P[k])
 
-    return jax.lax.fori_loop(0, n, lambda k, G: G + term(k), jnp.zeros((n, m), P.dtype))
+        return jax.lax.fori_loop(0, n, lambda k, G: G + term(k), jnp.zeros((rows, m), P.dtype))
+
+    return jax.lax.map(block, X).reshape(n_blocks * rows, m)[:n]
 
 
 def _product_square(P, A, B):
@@ -100,8 +156,14 @@ def tensor_product(P, D_src, D_tgt, mask_src=None, mask_tgt=None, *, loss: Loss 
     """``[n, m]`` G_ij = sum_kl P_kl l(D_src[i,k] - D_tgt[j,l]): the loss tensor applied to a coupling.
 
     For a hard map, G_ij / |M| is v_iso(s_i | t_j) of Eq. (2); for a coupling it is the soft v_iso that `soft_match`
-    uses as its linearised cost. Padded rows and columns carry no mass. Args as `soft_d_iso`.
+    uses as its linearised cost. Padded rows and columns carry no mass. Args as `soft_d_iso`; not jitted itself
+    (the kernels that call it are).
     """
+    check_inputs(D_src, D_tgt, mask_src, mask_tgt, P, loss)
+    return _tensor_product(P, D_src, D_tgt, mask_src, mask_tgt, loss=loss, width=width, n_thresholds=n_thresholds)
+
+
+def _tensor_product(P, D_src, D_tgt, mask_src, mask_tgt, *, loss, width, n_thresholds):
     ms, mt = _masks(*P.shape, mask_src, mask_tgt)
     P, D_src, D_tgt = _clean(P, D_src, D_tgt, ms, mt)
     if loss == "l2":
@@ -111,7 +173,6 @@ def tensor_product(P, D_src, D_tgt, mask_src=None, mask_tgt=None, *, loss: Loss 
     return _product_pairwise(P, D_src, D_tgt, _elementwise(loss, width))
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
 def soft_d_iso(P: jax.Array, D_src: jax.Array, D_tgt: jax.Array, mask_src: jax.Array | None = None,
                mask_tgt: jax.Array | None = None, *, loss: Loss = "l1", width: float | jax.Array = 0.02,
                n_thresholds: int = 64) -> jax.Array:
@@ -126,7 +187,8 @@ def soft_d_iso(P: jax.Array, D_src: jax.Array, D_tgt: jax.Array, mask_src: jax.A
       D_tgt: ``[m, m]`` the same between target bases.
       mask_src, mask_tgt: ``[n]``, ``[m]`` bool, False for padding (no weight, whatever P and D hold there).
       loss: the distortion l(x) of x = d(s_i, s_k) - d(t_j, t_l):
-        ``"l1"``: |x|, the paper's; O(n^2 m^2) work, one source base k at a time (n m^2 floats of memory).
+        ``"l1"``: |x|, the paper's; O(n^2 m^2) work in steps of at most 2^17 floats (one source base k, a block
+          of rows i).
         ``"charbonnier"``: sqrt(x^2 + w^2) - w, a smooth L1 within ``width`` of it; same cost as l1.
         ``"thresholds"``: the integral over thresholds t of (sigma((a - t)/w) - sigma((b - t)/w))^2, which is
           |x| coth(|x| / 2w) - 2w: x^2 / 6w near 0, |x| - 2w far from it, never more than 2w below |x| (see
@@ -139,30 +201,46 @@ def soft_d_iso(P: jax.Array, D_src: jax.Array, D_tgt: jax.Array, mask_src: jax.A
     Returns:
       scalar soft D_iso (0 if P has no mass on real bases).
 
+    Raises:
+      ConfigError: shapes that do not fit, an unknown loss, or non-finite distances between real bases (values are
+        checked only outside jit, vmap and grad).
+
     Recompiles when n, m, the dtype, whether masks are given, or a static option (loss, n_thresholds) changes.
     """
+    check_inputs(D_src, D_tgt, mask_src, mask_tgt, P, loss)
+    return _soft_d_iso(P, D_src, D_tgt, mask_src, mask_tgt, loss=loss, width=width, n_thresholds=n_thresholds)
+
+
+def _weighted(P, D_src, D_tgt, mask_src, mask_tgt, opts):
     ms, mt = _masks(*P.shape, mask_src, mask_tgt)
     P = jnp.where(ms[:, None] & mt[None, :], P, 0.0)
-    G = tensor_product(P, D_src, D_tgt, ms, mt, loss=loss, width=width, n_thresholds=n_thresholds)
+    return P, _tensor_product(P, D_src, D_tgt, ms, mt, **opts)
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _soft_d_iso(P, D_src, D_tgt, mask_src, mask_tgt, **opts):
+    P, G = _weighted(P, D_src, D_tgt, mask_src, mask_tgt, opts)
     s = jnp.sum(P)
     return jnp.sum(G * P) / jnp.maximum(s * s, jnp.finfo(P.dtype).tiny)
 
 
-@functools.partial(jax.jit, static_argnames=_STATIC)
 def soft_v_iso(P: jax.Array, D_src: jax.Array, D_tgt: jax.Array, mask_src: jax.Array | None = None,
                mask_tgt: jax.Array | None = None, *, loss: Loss = "l1", width: float | jax.Array = 0.02,
                n_thresholds: int = 64) -> jax.Array:
     """Eq. (2) relaxed, ``[n]``: each source's expected v_iso, sum_j P_ij G_ij / (sum P * sum_j P_ij).
 
-    Its mass-weighted mean is `soft_d_iso`; for a hard map it is `v_iso`. Zero on rows without mass. Args as
-    `soft_d_iso`.
+    Its mass-weighted mean is `soft_d_iso`; for a hard map it is `v_iso`. Zero on rows without mass. Args and errors
+    as `soft_d_iso`.
     """
-    ms, mt = _masks(*P.shape, mask_src, mask_tgt)
-    P = jnp.where(ms[:, None] & mt[None, :], P, 0.0)
-    G = tensor_product(P, D_src, D_tgt, ms, mt, loss=loss, width=width, n_thresholds=n_thresholds)
-    tiny = jnp.finfo(P.dtype).tiny
+    check_inputs(D_src, D_tgt, mask_src, mask_tgt, P, loss)
+    return _soft_v_iso(P, D_src, D_tgt, mask_src, mask_tgt, loss=loss, width=width, n_thresholds=n_thresholds)
+
+
+@functools.partial(jax.jit, static_argnames=_STATIC)
+def _soft_v_iso(P, D_src, D_tgt, mask_src, mask_tgt, **opts):
+    P, G = _weighted(P, D_src, D_tgt, mask_src, mask_tgt, opts)
     row = jnp.sum(P, axis=1)
-    return jnp.sum(G * P, axis=1) / jnp.maximum(row * jnp.sum(P), tiny)
+    return jnp.sum(G * P, axis=1) / jnp.maximum(row * jnp.sum(P), jnp.finfo(P.dtype).tiny)
 
 
 @functools.partial(jax.jit, static_argnames=("k", "chunk"))
@@ -278,16 +356,9 @@ def _argmax_map(P, ms):
 
 def _initial_coupling(init, init_kind, pb: _Problem, ms, mt, n, m, dtype, init_eps, n_inner):
     real = ms[:, None] & mt[None, :]
-    if init_kind == "auto":
-        if init is None:
-            init_kind = "uniform"
-        else:
-            init_kind = "map" if jnp.issubdtype(jnp.asarray(init).dtype, jnp.integer) else "cost"
     if init_kind == "uniform":
         # The product coupling: every real pair the same mass, 1 / max(n, m), which meets the slack constraints.
         return jnp.where(real, 1.0 / jnp.maximum(jnp.sum(ms), jnp.sum(mt)).astype(dtype), 0.0)
-    if init is None:
-        raise ValueError(f"init_kind={init_kind!r} needs an init array")
     init = jnp.asarray(init)
     if init_kind == "map":
         perm = jnp.where(ms, init, -1)
@@ -303,13 +374,39 @@ def _initial_coupling(init, init_kind, pb: _Problem, ms, mt, n, m, dtype, init_e
         Ca = _augment(jnp.where(real, C, 0.0))
         f, g = _sinkhorn(Ca, pb, init_eps, jnp.zeros(n + 1, dtype), jnp.zeros(m + 1, dtype), n_inner)
         return _plan(Ca, pb, init_eps, f, g)[:n, :m]
-    raise ValueError(f"init_kind={init_kind!r} must be 'auto', 'uniform', 'map', 'cost' or 'coupling'")
+    raise AssertionError(init_kind)  # resolved and checked by soft_match
 
 
 _SOLVER_STATIC = ("loss", "n_thresholds", "init_kind", "n_outer", "n_inner", "polish", "max_sweeps")
+_INIT_KINDS = ("auto", "uniform", "map", "cost", "coupling")
 
 
-@functools.partial(jax.jit, static_argnames=_SOLVER_STATIC)
+def _init_kind(init, init_kind):
+    if init_kind not in _INIT_KINDS:
+        raise ConfigError(f"init_kind={init_kind!r} is not one of {', '.join(map(repr, _INIT_KINDS))}")
+    if init_kind == "auto":
+        if init is None:
+            return "uniform"
+        return "map" if jnp.issubdtype(jnp.result_type(init), jnp.integer) else "cost"
+    if init_kind != "uniform" and init is None:
+        raise ConfigError(f"init_kind={init_kind!r} needs an init array: a map [n] for 'map', an [n, m] array for "
+                          f"'cost' or 'coupling'")
+    return init_kind
+
+
+def _check_init(init, kind, n, m):
+    if kind == "uniform":
+        return
+    want = (n,) if kind == "map" else (n, m)
+    if tuple(jnp.shape(init)) != want:
+        what = "one target base (or -1) per source base" if kind == "map" else "one row per source base, one " \
+            "column per target base"
+        raise ConfigError(f"init: shape {tuple(jnp.shape(init))} does not fit init_kind={kind!r}, which needs "
+                          f"{list(want)}: {what}")
+    if kind != "map" and _known(init) and not np.all(np.isfinite(np.asarray(init))):
+        raise ConfigError(f"init: the {kind} has NaN or infinite entries; pass a finite one")
+
+
 def soft_match(
     D_src: jax.Array,
     D_tgt: jax.Array,
@@ -367,11 +464,24 @@ def soft_match(
     Returns:
       `SoftMatchResult`.
 
-    Recompiles when n, m, the dtype, whether init/masks are given, or a static option (loss, n_thresholds,
-    init_kind, n_outer, n_inner, polish, max_sweeps) changes; the temperatures, width and radius are traced.
+    Raises:
+      ConfigError: as `soft_d_iso`, and an init that does not fit ``init_kind``.
+
+    The kernel recompiles when n, m, the dtype, whether init/masks are given, or a static option (loss,
+    n_thresholds, init_kind, n_outer, n_inner, polish, max_sweeps) changes; the temperatures, width and radius are
+    traced.
     """
-    if loss not in _LOSSES:
-        raise ValueError(f"loss={loss!r} must be one of {', '.join(_LOSSES)}")
+    check_inputs(D_src, D_tgt, mask_src, mask_tgt, loss=loss)
+    kind = _init_kind(init, init_kind)
+    _check_init(init, kind, jnp.shape(D_src)[0], jnp.shape(D_tgt)[0])
+    return _soft_match(D_src, D_tgt, mask_src, mask_tgt, init, loss=loss, init_kind=kind, eps_start=eps_start,
+                       eps_end=eps_end, init_eps=init_eps, width=width, n_thresholds=n_thresholds, n_outer=n_outer,
+                       n_inner=n_inner, polish=polish, radius=radius, max_sweeps=max_sweeps)
+
+
+@functools.partial(jax.jit, static_argnames=_SOLVER_STATIC)
+def _soft_match(D_src, D_tgt, mask_src, mask_tgt, init, *, loss, init_kind, eps_start, eps_end, init_eps, width,
+                n_thresholds, n_outer, n_inner, polish, radius, max_sweeps) -> SoftMatchResult:
     n, m = D_src.shape[0], D_tgt.shape[0]
     dtype = D_src.dtype
     ms, mt = _masks(n, m, mask_src, mask_tgt)
@@ -381,7 +491,7 @@ def soft_match(
     opts = dict(loss=loss, width=width, n_thresholds=n_thresholds)
 
     def cost(P):
-        G = tensor_product(P, Ds, Dt, ms, mt, **opts)
+        G = _tensor_product(P, Ds, Dt, ms, mt, **opts)
         s = jnp.maximum(jnp.sum(P), jnp.finfo(dtype).tiny)
         return G / s, jnp.sum(G * P) / (s * s)
 
@@ -411,7 +521,7 @@ def soft_match(
 
     # The differentiable outputs: the coupling and the maps are constants from here on (envelope theorem), the
     # distance matrices are not.
-    soft = soft_d_iso(P, D_src, D_tgt, ms, mt, **opts)
+    soft = _soft_d_iso(P, D_src, D_tgt, ms, mt, **opts)
     neg_entropy = jnp.sum(jnp.where(P_aug > 0, P_aug * jnp.log(jnp.where(P_aug > 0, P_aug, 1.0)), 0.0))
     row_err = jnp.sum(jnp.where(pb.row_ok, jnp.abs(jnp.sum(P_aug, axis=1) - jnp.exp(pb.log_a)), 0.0))
     return SoftMatchResult(
@@ -428,3 +538,40 @@ def soft_match(
         residual=residuals[-1],
         marginal_error=row_err,
     )
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# The two uses in the pipeline
+
+
+def soft_init(D_src, D_tgt, mask_src=None, mask_tgt=None, *, k: int = 6, sigma=1.0, **options) -> jax.Array:
+    """The soft solver as the initial matching (in place of Sec. 5.1's Hungarian): `soft_match` from the paper's
+    spectral cost.
+
+    Args:
+      D_src, D_tgt, mask_src, mask_tgt: as `soft_match`.
+      k, sigma: the embedding's dimension and width (`spectral_cost`).
+      **options: passed to `soft_match` (``loss``, ``polish``, the schedule, ...).
+
+    Returns:
+      ``[n]`` int32 map, -1 for unmatched sources and padding. Pure and jit/vmap-able, like `soft_match`.
+    """
+    check_inputs(D_src, D_tgt, mask_src, mask_tgt, loss=options.get("loss"))
+    C = spectral_cost(D_src, D_tgt, mask_src, mask_tgt, k=k, sigma=sigma)
+    return soft_match(D_src, D_tgt, mask_src, mask_tgt, C, init_kind="cost", **options).perm
+
+
+def soft_refine(D_src, D_tgt, perm, mask_src=None, mask_tgt=None, **options) -> jax.Array:
+    """The soft solver as a refiner of any map: `soft_match` started from ``perm``.
+
+    Args:
+      D_src, D_tgt, mask_src, mask_tgt: as `soft_match`.
+      perm: the map to refine, an int ``[n]`` array (-1 unmatched; its v_iso table is the first cost), or a soft
+        one, a float ``[n, m]`` coupling.
+      **options: passed to `soft_match` (e.g. ``polish=True`` to end with the paper's greedy).
+
+    Returns:
+      ``[n]`` int32 map, -1 for unmatched sources and padding. Pure and jit/vmap-able, like `soft_match`.
+    """
+    kind = "map" if jnp.issubdtype(jnp.result_type(perm), jnp.integer) else "coupling"
+    return soft_match(D_src, D_tgt, mask_src, mask_tgt, perm, init_kind=kind, **options).perm
