@@ -12,9 +12,11 @@ For each pose pair (honest protocol: the target shuffled and moved, bases sample
 
 Reported per method: hard D_iso of the map and D_ground (units of r), confusions (D_ground > 2r: a whole-body flip),
 how often its D_iso is at most the greedy's, and the warm time per pair (compiled once per padded size first).
-Then 64 pairs in one vmapped `soft_match` call against a loop of single calls.
+Then 64 pairs in one vmapped `soft_match` call against a loop of single calls, and the time of one loss-tensor
+product (the solver's work per outer step) against the number of bases.
 
-    python benchmarks/bench_soft.py [--limit N] [--vmap-pairs 64] [--out FILE.jsonl]
+    python benchmarks/bench_soft.py [--limit N] [--vmap-pairs 64] [--out FILE.jsonl] [--no-products]
+    python benchmarks/bench_soft.py --limit 0          # the loss-product timing table alone
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from _common import DATA, command_line, machine_line  # noqa: E402
 
 import isojax  # noqa: E402
 from isojax.protocol import shuffle_and_move  # noqa: E402
-from isojax.soft import soft_match, spectral_cost  # noqa: E402
+from isojax.soft import soft_match, spectral_cost, tensor_product  # noqa: E402
 from isojax.soft_peers import ott_gromov_wasserstein  # noqa: E402
 
 BUCKET = 16
@@ -192,12 +194,37 @@ def vmap_timing(results, n_pairs: int) -> str:
     return "\n".join(lines)
 
 
+def product_timing(sizes=(32, 64, 128, 256)) -> str:
+    """Warm time of one loss-tensor product G(P) (the solver's work per outer step) against the number of bases."""
+    lines = [f"one product G(P), n = m bases, warm median of 5, {machine_line()}:", "",
+             "| n | " + " | ".join(f"{x} (ms)" for x in ("l1", "charbonnier", "thresholds (64)", "l2")) + " |",
+             "|---:|" + "---:|" * 4]
+    rng = np.random.default_rng(0)
+    for n in sizes:
+        X = rng.normal(size=(n, 3))
+        D = jnp.asarray(np.linalg.norm(X[:, None] - X[None], axis=-1) / 4.0, jnp.float32)
+        P = jnp.full((n, n), 1.0 / n, jnp.float32)
+        cells = []
+        for loss in ("l1", "charbonnier", "thresholds", "l2"):
+            f = jax.jit(lambda P, D, loss=loss: tensor_product(P, D, D, loss=loss))
+            jax.block_until_ready(f(P, D))
+            times = []
+            for _ in range(5):
+                t = time.perf_counter()
+                jax.block_until_ready(f(P, D))
+                times.append(time.perf_counter() - t)
+            cells.append(f"{1e3 * np.median(times):.2f}")
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--limit", type=int, default=None, help="first N pairs only")
     ap.add_argument("--vmap-pairs", type=int, default=64)
     ap.add_argument("--peers", nargs="*", default=["pot-egw", "pot-gw", "ott-gw"])
     ap.add_argument("--out", default=None, help="write one JSON line per pair and method")
+    ap.add_argument("--no-products", action="store_true", help="skip the loss-product timing table")
     args = ap.parse_args(argv)
     if not DATA.is_dir():
         print(f"{DATA} not found: this benchmark needs the shared data set (set ISOJAX_DATA)", file=sys.stderr)
@@ -214,12 +241,16 @@ def main(argv=None) -> int:
         with open(args.out, "w") as f:
             for row in rows:
                 f.write(json.dumps(row) + "\n")
-    print(f"\nhard D_iso and D_ground in units of r, +- one standard error; confused: D_ground > 2r; "
-          f"{len(pairs)} pairs, {machine_line()}\n")
-    print(summary(rows))
-    if args.vmap_pairs:
+    if rows:
+        print(f"\nhard D_iso and D_ground in units of r, +- one standard error; confused: D_ground > 2r; "
+              f"{len(pairs)} pairs, {machine_line()}\n")
+        print(summary(rows))
+    if args.vmap_pairs and results:
         print()
         print(vmap_timing(results, args.vmap_pairs))
+    if not args.no_products:
+        print()
+        print(product_timing())
     print(f"\nCommand: `{command_line()}`")
     return 0
 

@@ -32,6 +32,7 @@ __all__ = [
     "soft_match",
     "soft_init",
     "soft_refine",
+    "check_inputs",
 ]
 
 Loss = Literal["l1", "charbonnier", "thresholds", "l2"]
