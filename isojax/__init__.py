@@ -73,6 +73,7 @@ __version__ = "0.1.0"
 # vertices. (Kept below the version as one block so it merges with the package's own imports untouched.)
 from .soft import SoftMatchResult as SoftMatchResult  # noqa: E402
 from .soft import soft_d_iso as soft_d_iso  # noqa: E402
+from .soft import soft_init as soft_init  # noqa: E402
 from .soft import soft_match as soft_match  # noqa: E402
 from .soft import soft_refine as soft_refine  # noqa: E402
 from .soft import soft_v_iso as soft_v_iso  # noqa: E402
