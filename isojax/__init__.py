@@ -42,6 +42,9 @@ _EXPORTS = {
     "MeshError": "errors",
     "ConfigError": "errors",
     "GroundTruthError": "errors",
+    # the differentiable branch: soft D_iso on couplings and its annealed solver
+    "soft_d_iso": "soft",
+    "soft_match": "soft",
     # evaluation
     "open_dataset": "eval.datasets",
     "run_evaluation": "eval.evaluation",
@@ -88,3 +91,5 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from .sampling import Bases as Bases
     from .sampling import sample_bases as sample_bases
     from .signflip import align_signs as align_signs
+    from .soft import soft_d_iso as soft_d_iso
+    from .soft import soft_match as soft_match

@@ -1,4 +1,5 @@
-"""Peer methods, run on the same inputs as isojax for comparison: Gromov-Wasserstein (POT) and ZoomOut (pyFM).
+"""Peer methods, run on the same inputs as isojax for comparison: Gromov-Wasserstein (POT, OTT-JAX) and ZoomOut
+(pyFM).
 
 Each takes what `match` already computed (the normalised base distance matrices, the bases, the meshes) and hands back
 a `PeerResult` whose ``perm`` has the meaning of `MatchResult.perm`, so the one scorer
@@ -8,6 +9,7 @@ a `PeerResult` whose ``perm`` has the meaning of `MatchResult.perm`, so the one 
 
 from __future__ import annotations
 
+import functools
 import importlib
 import time
 import warnings
@@ -16,9 +18,11 @@ from typing import NamedTuple
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from ..assignment import linear_assignment
 from ..errors import ConfigError
 
-__all__ = ["PeerResult", "gromov_wasserstein", "entropic_gromov_wasserstein", "zoomout", "PEERS", "run_peer"]
+__all__ = ["PeerResult", "gromov_wasserstein", "entropic_gromov_wasserstein", "ott_gromov_wasserstein", "zoomout",
+           "PEERS", "run_peer"]
 
 _INSTALL = 'pip install "isojax[peers]"'
 
@@ -332,14 +336,93 @@ def zoomout(
     return PeerResult(perm, seconds, info)
 
 
+# OTT-JAX's entropic GW: the jit-able GW people use. It accepts only losses that split as f1(x) + f2(y) - h1(x) h2(y)
+# (square, KL), so it cannot run the paper's L1 distortion; here with the square loss.
+
+
+def _ott():
+    try:
+        from ott.geometry import geometry
+        from ott.problems.quadratic import quadratic_problem
+        from ott.solvers.linear import sinkhorn
+        from ott.solvers.quadratic import gromov_wasserstein
+    except ImportError:
+        raise ConfigError("peer 'ott-gw' needs the optional package ott-jax, which is not installed; install it "
+                          'with: pip install "isojax[peers]"') from None
+    return geometry, quadratic_problem, sinkhorn, gromov_wasserstein
+
+
+@functools.lru_cache(maxsize=8)
+def _solver(epsilon: float):
+    """One jitted solve per epsilon (it recompiles for each new pair of sizes, as every jitted kernel does)."""
+    import jax
+
+    geometry, quadratic_problem, sinkhorn, gromov_wasserstein = _ott()
+    solver = gromov_wasserstein.GromovWasserstein(sinkhorn.Sinkhorn(), epsilon=epsilon)
+
+    def solve(C1, C2):
+        out = solver(quadratic_problem.QuadraticProblem(geometry.Geometry(cost_matrix=C1),
+                                                        geometry.Geometry(cost_matrix=C2)))
+        return out.matrix, out.reg_gw_cost, out.converged
+
+    return jax.jit(solve)
+
+
+def ott_gromov_wasserstein(D_src, D_tgt, *, mask_src=None, mask_tgt=None, epsilon: float = 1e-2) -> PeerResult:
+    """OTT-JAX's entropic Gromov-Wasserstein (square loss, uniform weights), rounded to a hard assignment.
+
+    Solves min_T sum_ijkl (D_src[i,k] - D_tgt[j,l])^2 T_ij T_kl - eps H(T) over couplings of the uniform weights with
+    `ott.solvers.quadratic.gromov_wasserstein.GromovWasserstein` (its default start, the product coupling), then
+    keeps the assignment of largest coupling mass (`linear_assignment` on -T). Nonconvex, like every GW: a local
+    optimum, and on a symmetric shape any of the symmetric ones.
+
+    Args:
+      D_src: ``[n, n]`` normalised geodesic distances between source bases.
+      D_tgt: ``[m, m]`` the same between target bases.
+      mask_src, mask_tgt: optional ``[n]``, ``[m]`` bool, False for padding rows (dropped before solving).
+      epsilon: entropic regularisation, 1e-2 as for POT's entropic GW on distances normalised to [0, 1].
+
+    Returns:
+      `PeerResult` with info ``gw_cost`` (OTT's regularised GW cost), ``converged`` and ``assigned_mass`` (the
+      fraction of the coupling on the kept pairs). ``seconds`` includes a compilation the first time a pair of
+      sizes is seen; time a second call for the solver alone.
+
+    Raises:
+      ConfigError: ott-jax missing, or matrices that are not square and finite.
+    """
+    from ..soft import check_inputs
+
+    check_inputs(D_src, D_tgt, mask_src, mask_tgt)
+    D_src, D_tgt = np.asarray(D_src, np.float64), np.asarray(D_tgt, np.float64)
+    idx_s = np.flatnonzero(np.ones(len(D_src), bool) if mask_src is None else np.asarray(mask_src, bool))
+    idx_t = np.flatnonzero(np.ones(len(D_tgt), bool) if mask_tgt is None else np.asarray(mask_tgt, bool))
+    solve = _solver(float(epsilon))
+    t0 = time.perf_counter()
+    T, cost, converged = solve(D_src[np.ix_(idx_s, idx_s)], D_tgt[np.ix_(idx_t, idx_t)])
+    T = np.asarray(T, dtype=np.float64)
+    if not np.all(np.isfinite(T)) or T.sum() <= 0:
+        raise ConfigError(f"ott-gw: the solver returned no valid coupling (NaN or zero mass); epsilon={epsilon:g} "
+                          f"is too small for these distances, pass a larger one")
+    real = linear_assignment(-T)
+    seconds = time.perf_counter() - t0
+    perm = np.full(len(D_src), -1, dtype=np.int64)
+    ok = real >= 0
+    perm[idx_s[ok]] = idx_t[real[ok]]
+    mass = float(T[np.flatnonzero(ok), real[ok]].sum() / T.sum())
+    info = {"gw_cost": float(cost), "converged": bool(converged), "assigned_mass": mass, "epsilon": float(epsilon)}
+    return PeerResult(perm, seconds, info)
+
+
 # ---------------------------------------------------------------------------------------------------------------------
 # One entry point for the CLI
 
-PEERS = {"gw": gromov_wasserstein, "entropic-gw": entropic_gromov_wasserstein, "zoomout": zoomout}
+PEERS = {"gw": gromov_wasserstein, "entropic-gw": entropic_gromov_wasserstein, "ott-gw": ott_gromov_wasserstein,
+         "zoomout": zoomout}
 
 _NEEDS = {
     "gw": ("D_src", "D_tgt"),
     "entropic-gw": ("D_src", "D_tgt"),
+    "ott-gw": ("D_src", "D_tgt"),
     "zoomout": ("mesh_src", "mesh_tgt", "base_idx_src", "base_idx_tgt", "tgt_rows"),
 }
 
