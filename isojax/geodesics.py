@@ -208,6 +208,27 @@ class MeshGeodesics:
         lookup[sources[::-1]] = np.arange(len(sources))[::-1]  # first occurrence wins for repeated sources
         return lookup[src], dist / self.diameter
 
+    def restore(self, diameter: float | None = None, sources=None, rows=None) -> None:
+        """Take a diameter and full rows computed elsewhere (a worker process, the disk cache `isojax.geocache`).
+
+        Args:
+          diameter: the `diameter` estimate, or None to leave it alone.
+          sources: ``[s]`` vertex indices; rows: ``[s, nv]`` their float64 Dijkstra rows, exactly what `rows` would
+            compute (the caller vouches for them). Rows already cached are kept.
+        """
+        if diameter is not None:
+            self.__dict__["diameter"] = float(diameter)
+        if sources is None:
+            return
+        rows = np.asarray(rows, dtype=np.float64)
+        sources = np.asarray(sources, dtype=np.int64).reshape(-1)
+        if rows.shape != (len(sources), self.n_vertices):
+            raise ValueError(f"{self.mesh.name}: {rows.shape} rows for {len(sources)} sources of {self.n_vertices} "
+                             "vertices")
+        rows.setflags(write=False)
+        for s, row in zip(sources.tolist(), rows, strict=True):
+            self._rows.setdefault(s, row)
+
     def clear(self) -> None:
         """Drop the cached rows (the diameter estimate is kept)."""
         keep = self.__dict__.get("diameter")

@@ -7,6 +7,8 @@ the agreement to choose among sign-pattern candidates (``flips="orientation"``);
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 
 __all__ = [
@@ -30,6 +32,24 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
 
 
+_NORMALS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Mesh -> its vertex normals
+
+
+def _mesh_normals(mesh) -> np.ndarray:
+    """`vertex_normals` of a `Mesh`, computed once per mesh (a mesh in many pairs, or matched many times)."""
+    try:
+        return _NORMALS[mesh]
+    except (KeyError, TypeError):
+        pass
+    N = vertex_normals(mesh.vertices, mesh.faces)
+    N.setflags(write=False)
+    try:
+        _NORMALS[mesh] = N
+    except TypeError:  # not weak-referenceable: no memo
+        pass
+    return N
+
+
 class Frames:
     """Local frames of a shape's bases, for orientation checks; directions are computed only for the pairs asked.
 
@@ -44,7 +64,7 @@ class Frames:
     def __init__(self, geo, base_idx, radius: float, ball: float = 0.3):
         self._V = geo.mesh.vertices
         self._base = np.asarray(base_idx, dtype=np.int64)
-        self.N = vertex_normals(self._V, geo.mesh.faces)[self._base]
+        self.N = _mesh_normals(geo.mesh)[self._base]
         self._rows = geo.rows(self._base)  # [n, nv], the cached block: no copy
         g = geo.graph
         # Longest edge at each vertex (every vertex has an edge: validated meshes have no unreferenced vertices).

@@ -24,7 +24,7 @@ from .result import MatchResult
 from .sampling import Bases, bases_for_count, bases_from_vertices, sample_bases
 from .signflip import sign_patterns
 
-__all__ = ["match", "prepare", "sample_pair", "given_bases", "curvature_term", "spectral", "assign", "refine", "finish",
+__all__ = ["match", "prepare", "sample_pair", "sample_source", "sample_target", "given_bases", "curvature_term", "spectral", "assign", "refine", "finish",
            "score"]
 
 
@@ -93,14 +93,22 @@ def prepare(source, target, config: MatchConfig = MatchConfig(), *, workers: int
 def sample_pair(geo_src, geo_tgt, config: MatchConfig) -> tuple[Bases, Bases]:
     """Base vertices on both shapes (Sec. 3): the source's by ``config.radius`` (or ``n_bases``), the target's with
     the same radius, each shape sampled on its own."""
+    b_src = sample_source(geo_src, config)
+    return b_src, sample_target(geo_tgt, b_src.radius, config)
+
+
+def sample_source(geo_src, config: MatchConfig) -> Bases:
+    """The source's half of `sample_pair`: bases by ``config.radius`` (or ``n_bases``)."""
     need = config.k + 1  # the embedding needs more bases than eigenvectors
     if config.n_bases is not None:
-        b_src = bases_for_count(geo_src, config.n_bases, rule=config.sampling, seed=config.seed, min_bases=need)
-    else:
-        b_src = sample_bases(geo_src, config.radius, rule=config.sampling, seed=config.seed, min_bases=need)
-    # Same radius on both shapes, independent choices (seed + 1), as the paper samples each shape on its own.
-    b_tgt = sample_bases(geo_tgt, b_src.radius, rule=config.sampling, seed=config.seed + 1, min_bases=need)
-    return b_src, b_tgt
+        return bases_for_count(geo_src, config.n_bases, rule=config.sampling, seed=config.seed, min_bases=need)
+    return sample_bases(geo_src, config.radius, rule=config.sampling, seed=config.seed, min_bases=need)
+
+
+def sample_target(geo_tgt, radius: float, config: MatchConfig) -> Bases:
+    """The target's half of `sample_pair`: the source's radius, independent choices (seed + 1), as the paper samples
+    each shape on its own."""
+    return sample_bases(geo_tgt, radius, rule=config.sampling, seed=config.seed + 1, min_bases=config.k + 1)
 
 
 def given_bases(geo_src, geo_tgt, bases, config: MatchConfig) -> tuple[Bases, Bases]:
