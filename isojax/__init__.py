@@ -2,7 +2,7 @@
 
     mesh -> geodesics -> base vertices -> spectral embedding -> sign flips -> assignment -> greedy -> orientation
 
-`match` runs the whole method on one pair; the names below are what a user needs, and every other name is
+`match` runs the whole method on one pair, `match_many` on many pairs at once (shared geodesics, vmapped stages); the names below are what a user needs, and every other name is
 reachable from its module (`isojax.greedy.greedy`, `isojax.orientation`, `isojax.eval.metrics`, ...). Names are
 imported on first use, so ``import isojax`` (and ``isojax --help``) does not load JAX until a JAX stage is asked for.
 """
@@ -18,6 +18,7 @@ __version__ = "0.1.0"
 _EXPORTS = {
     # the method
     "match": "pipeline",
+    "match_many": "many",
     "prepare": "pipeline",
     "MatchConfig": "config",
     "MatchResult": "result",
@@ -80,6 +81,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from .eval.evaluation import run_evaluation as run_evaluation
     from .geodesics import MeshGeodesics as MeshGeodesics
     from .mesh import Mesh as Mesh
+    from .many import match_many as match_many
     from .mesh import load_mesh as load_mesh
     from .pipeline import match as match
     from .pipeline import prepare as prepare

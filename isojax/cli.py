@@ -173,8 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     e.add_argument("dataset", metavar="DATASET_DIR", help="dataset folder")
     e.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="folder for the report files")
-    e.add_argument("--pairs", default=None, metavar="FILE", help="pairs to run: one 'SOURCE TARGET' per line "
-                   "(file stems); default: the dataset's test_pairs.txt, else all pairs within each shape")
+    e.add_argument("--pairs", default=None, metavar="FILE|all", help="pairs to run: 'all' (every ordered pair of "
+                   "shapes within a class, self-pairs included), or a FILE of 'SOURCE TARGET' lines (file stems); "
+                   "default: the dataset's test_pairs.txt, else all unordered pairs within each shape")
     e.add_argument("--limit", type=int, default=None, metavar="N", help="only the first N pairs")
     e.add_argument("--protocol", choices=("honest", "paper"), default="honest",
                    help="honest: target shuffled and moved, bases sampled independently (random rule); paper: "
@@ -182,6 +183,17 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--peers", default="", metavar="LIST", help="comma-separated peer methods run on the same base "
                    "distances: gw, entropic-gw, zoomout (needs pip install 'isojax[peers]')")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.add_argument("--resume", action="store_true", help="continue a stopped run in OUT_DIR: keep the pairs already "
+                   "in its pairs.jsonl and run the others")
+    e.add_argument("--cache", default=None, metavar="DIR", help="geodesic cache folder (one file per mesh, keyed by "
+                   "its content), shared by later runs (default: $XDG_CACHE_HOME/isojax/geodesics)")
+    e.add_argument("--no-cache", dest="no_cache", action="store_true", help="no geodesic cache on disk")
+    where = e.add_mutually_exclusive_group()
+    where.add_argument("--dask", default=None, metavar="ADDRESS", help="run on an existing Dask cluster (scheduler "
+                       "address, e.g. tcp://host:8786; --cache must be a folder every worker reads and writes); "
+                       "needs pip install 'isojax[dask]'")
+    where.add_argument("--workers", type=int, default=None, metavar="N", help="start a local Dask cluster of N "
+                       "worker processes for the run")
     _add_config_flags(e, ("radius", "seed", "k", "moves", "greedy"))
     e.set_defaults(run=_cmd_evaluate)
     return parser
@@ -280,17 +292,36 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from isojax.eval.evaluation import run_evaluation
+    from isojax.eval.evaluation import Interrupted, run_evaluation
 
     _enable_compile_cache()
     config = _config_from(args)
     if args.limit is not None and args.limit < 1:
         raise CliError(f"--limit {args.limit} must be at least 1")
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers {args.workers} must be at least 1")
     peers = tuple(p.strip() for p in args.peers.split(",") if p.strip())
-    run_evaluation(args.dataset, args.output, pairs_file=args.pairs, limit=args.limit, protocol=args.protocol,
-                   config=config, seed=config.seed, peers=peers, progress=None if args.quiet else sys.stderr)
+    cache = None if args.no_cache else args.cache or str(compile_cache_dir().parent / "geodesics")
+    dask, cluster = args.dask, None
+    if args.workers is not None:
+        from isojax.eval.distributed import local_cluster
+
+        dask, cluster = local_cluster(args.workers)
+    try:
+        run_evaluation(args.dataset, args.output, pairs_file=args.pairs, limit=args.limit, protocol=args.protocol,
+                       config=config, seed=config.seed, peers=peers, progress=None if args.quiet else sys.stderr,
+                       resume=args.resume, cache_dir=cache, dask=dask)
+    except KeyboardInterrupt as e:
+        signum = e.signum if isinstance(e, Interrupted) else 2
+        print(f"isojax: stopped; the finished pairs are in {args.output}/pairs.jsonl and summary.md (--resume "
+              "continues)", file=sys.stderr)
+        return 128 + signum
+    finally:
+        if cluster is not None:
+            dask.close()
+            cluster.close()
     print(open(os.path.join(args.output, "summary.md")).read())
-    print(f"wrote {args.output}/pairs.jsonl, summary.md, princeton.csv, princeton.png")
+    print(f"wrote {args.output}/pairs.jsonl, summary.md, pairs.md, princeton.csv, princeton.png")
     return 0
 
 

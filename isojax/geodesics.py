@@ -44,6 +44,8 @@ class MeshGeodesics:
       mesh: the mesh.
       graph: ``[nv, nv]`` symmetric csr matrix of edge lengths.
       workers: the number of worker processes.
+      memo: results of deterministic computations on this mesh, keyed by what they depend on (`isojax.match_many`
+        keeps the bases it samples here, so a shape in many batches is sampled once).
     """
 
     def __init__(self, mesh: Mesh | object, *, workers: int | None = None):
@@ -53,6 +55,7 @@ class MeshGeodesics:
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
         self._rows: dict[int, np.ndarray] = {}
         self._block: tuple[bytes, np.ndarray] | None = None  # the last batch returned by `rows`
+        self.memo: dict = {}
 
     @property
     def n_vertices(self) -> int:
@@ -207,6 +210,10 @@ class MeshGeodesics:
         lookup = np.full(self.n_vertices, -1, dtype=np.int64)
         lookup[sources[::-1]] = np.arange(len(sources))[::-1]  # first occurrence wins for repeated sources
         return lookup[src], dist / self.diameter
+
+    def has_rows(self, sources) -> bool:
+        """Whether the full rows of all ``sources`` are cached."""
+        return all(int(s) in self._rows for s in np.asarray(sources).reshape(-1).tolist())
 
     def restore(self, diameter: float | None = None, sources=None, rows=None) -> None:
         """Take a diameter and full rows computed elsewhere (a worker process, the disk cache `isojax.geocache`).

@@ -24,8 +24,8 @@ from .result import MatchResult
 from .sampling import Bases, bases_for_count, bases_from_vertices, sample_bases
 from .signflip import sign_patterns
 
-__all__ = ["match", "prepare", "sample_pair", "sample_source", "sample_target", "given_bases", "curvature_term", "spectral", "assign", "refine", "finish",
-           "score"]
+__all__ = ["match", "prepare", "sample_pair", "sample_source", "sample_target", "given_bases", "curvature_term",
+           "spectral", "assign", "refine", "finish", "score"]
 
 
 def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=None, bases=None) -> MatchResult:

@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..errors import ConfigError, GroundTruthError
+from ..errors import ConfigError, GroundTruthError, MeshFileError
 from .groundtruth import VertexMap, load_vts_pair
 
 __all__ = ["Pair", "Dataset", "open_dataset", "MESH_SUFFIXES"]
@@ -47,10 +47,22 @@ def _natural_key(p: Path):
 
 
 def _faces_digest(path: Path) -> str:
+    """12 hex digits of SHA-1 over a mesh file's face array.
+
+    Raises:
+      MeshFileError: the file cannot be read as a triangle mesh (one line, never a parser's traceback).
+    """
     import trimesh  # only for reading faces
 
-    m = trimesh.load(path, process=False, maintain_order=True, force="mesh")
-    return hashlib.sha1(np.ascontiguousarray(np.asarray(m.faces, dtype=np.int64)).tobytes()).hexdigest()[:12]
+    try:
+        m = trimesh.load(path, process=False, maintain_order=True, force="mesh")
+        F = np.asarray(m.faces, dtype=np.int64)
+        if F.ndim != 2 or F.shape[0] == 0 or F.shape[1] != 3:
+            raise ValueError(f"no triangles (faces of shape {F.shape})")
+    except Exception as e:  # trimesh's parsers raise anything (IndexError, KeyError, ...) on corrupt input
+        raise MeshFileError(f"{path.name}: cannot be read as a triangle mesh ({type(e).__name__}: "
+                            f"{' '.join(str(e).split())[:120]})") from None
+    return hashlib.sha1(np.ascontiguousarray(F).tobytes()).hexdigest()[:12]
 
 
 class Dataset:
@@ -60,11 +72,14 @@ class Dataset:
       root: the folder.
       layout: ``"connectivity"`` or ``"vts"``.
       groups: ``{group: [paths]}`` shapes that may be paired (same face array, or same class name).
+      unreadable: ``{path: reason}`` mesh files that could not be read to be grouped (same-connectivity layout);
+        they are in no pair.
     """
 
     def __init__(self, root: Path, layout: str, groups: dict[str, list[Path]], corres: Path | None,
-                 listed_pairs: list[tuple[str, str]] | None):
+                 listed_pairs: list[tuple[str, str]] | None, unreadable: dict[Path, str] | None = None):
         self.root, self.layout, self.groups, self._corres, self._listed = root, layout, groups, corres, listed_pairs
+        self.unreadable = dict(unreadable or {})
 
     @property
     def shapes(self) -> list[Path]:
@@ -103,11 +118,15 @@ class Dataset:
     def pairs(self, pairs_file=None, limit: int | None = None) -> list[Pair]:
         """The pairs to evaluate.
 
-        From ``pairs_file`` (one ``SOURCE TARGET`` per line, file stems or paths relative to the folder) if given;
-        else the dataset's own ``test_pairs.txt`` (pairs with both shapes present); else every unordered pair within
-        each group, in natural file order. Groups take turns (round robin), so ``limit`` spreads over all shapes.
+        ``pairs_file="all"``: every ordered pair within each group, self-pairs included (a group of 20 shapes gives
+        400 pairs), group by group. Else from ``pairs_file`` (one ``SOURCE TARGET`` per line, file stems or paths
+        relative to the folder) if given; else the dataset's own ``test_pairs.txt`` (pairs with both shapes
+        present); else every unordered pair within each group, in natural file order. Groups take turns (round
+        robin), so ``limit`` spreads over all shapes.
         """
-        if pairs_file is not None:
+        if pairs_file is not None and str(pairs_file) == "all":
+            out = [self._pair(a, b) for g in self.groups.values() for a in g for b in g]
+        elif pairs_file is not None:
             lines = Path(pairs_file).read_text().split("\n")
             named = [tuple(line.split()[:2]) for line in lines if line.strip() and not line.startswith("#")]
             if any(len(t) != 2 for t in named):
@@ -155,12 +174,15 @@ def open_dataset(path) -> Dataset:
         layout = "vts"
     else:
         shapes = sorted((p for p in root.rglob("*") if p.suffix.lower() in MESH_SUFFIXES), key=_natural_key)
-        groups = {}
+        groups, unreadable = {}, {}
         for p in shapes:
-            groups.setdefault(_faces_digest(p), []).append(p)
+            try:
+                groups.setdefault(_faces_digest(p), []).append(p)
+            except MeshFileError as e:
+                unreadable[p] = str(e)
         groups = {f"{ps[0].parent.name}/{ps[0].stem}": ps for ps in groups.values()}
         listed, layout = None, "connectivity"
     if not shapes:
         raise ConfigError(f"{root}: no meshes ({', '.join(MESH_SUFFIXES)}) found")
-    return Dataset(root, layout, groups, corres, listed)
+    return Dataset(root, layout, groups, corres, listed, unreadable if corres is None else None)
 

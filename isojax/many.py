@@ -1,0 +1,459 @@
+"""Many pairs at once: `match_many` runs `isojax.match`'s stages over a list of pairs, batched where it pays.
+
+    shapes: each loaded once; its diameter, bases and Dijkstra rows computed once (in processes over shapes with
+            ``workers=N``; from the disk cache `isojax.geocache` with ``cache_dir``)
+    pairs:  grouped by padded size (the bucket `pad_pair` gives each pair, so a pair is padded exactly as `match`
+            pads it) and cut into chunks; per chunk ONE vmapped call each of spectral_stage, the Hungarian (optax,
+            for ``assignment_solver="jax"``; scipy is looped) and refine_stage, the pair axis sharded over the
+            local devices
+    then:   `pipeline.finish` (and `pipeline.score` for a ground truth) per pair: `match`'s own NumPy post-processing
+
+The kernels stay written for one pair; batching is `jax.vmap` outside them, and the results equal `match`'s pair by
+pair (tested).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses
+import functools
+import json
+import multiprocessing
+import os
+import sys
+from collections.abc import Iterator
+
+import numpy as np
+
+from . import pipeline
+from ._timing import StageTimer
+from .batch import Candidates, SpectralOutput, bucket_size, pad_pair
+from .config import MatchConfig
+from .errors import ConfigError, IsojaxError
+from .geocache import GeodesicCache, ShapeState, mesh_key
+from .geodesics import MeshGeodesics, _check_workers
+from .mesh import load_mesh
+from .result import MatchResult
+from .sampling import Bases
+
+__all__ = ["match_many", "iter_match_many", "prepare_shape", "DEFAULT_BATCH"]
+
+#: Pairs per vmapped call (at most). A chunk is padded to a power of two pairs (a multiple of the device count), so
+#: a handful of batch shapes is ever compiled.
+DEFAULT_BATCH = 128
+# A progress bar is shown (progress=None) from this many pairs on.
+_BAR_FROM = 32
+
+
+def match_many(pairs, config: MatchConfig = MatchConfig(), *, ground_truth=None, workers: int | None = None,
+               cache_dir=None, devices=None, batch_size: int = DEFAULT_BATCH, progress: bool | None = None,
+               errors: str = "raise") -> list[MatchResult]:
+    """`isojax.match` on many pairs: shared geodesics, vmapped JAX stages, the same results pair by pair.
+
+    Args:
+      pairs: ``(source, target)`` pairs, each anything `match` takes (paths, meshes, ``(V, F)``, `MeshGeodesics`).
+        A shape given twice (the same path, or the same object) is loaded once and its geodesics computed once; a
+        given `MeshGeodesics` is used, and its row cache filled, in place.
+      config: one `MatchConfig` for every pair.
+      ground_truth: None, or one entry per pair in the forms `match` takes (None for a pair without one); a single
+        string (``"identity"``) applies to every pair.
+      workers: processes that load shapes and run their Dijkstra in parallel, one shape at a time (opt-in; None or
+        0: none). They are started with "spawn": guard a script's entry point with ``if __name__ == "__main__":``.
+      cache_dir: a folder for the geodesic cache (`isojax.geocache`): shapes found there skip Dijkstra, new ones are
+        added. None: no disk cache.
+      devices: JAX devices the pair axis is sharded over (default: ``jax.local_devices()``).
+      batch_size: at most this many pairs per vmapped call.
+      progress: a tqdm bar on stderr; None: only for batches of 32 pairs or more.
+      errors: ``"raise"``: the first bad shape or pair raises its `IsojaxError`, as `match` would. ``"return"``: its
+        place in the list holds the exception, and every other pair is matched.
+
+    Returns:
+      one `MatchResult` per pair, in input order. Timings of batched stages are the chunk's time divided among its
+      pairs; ``shapes`` is the shared loading, sampling and Dijkstra divided among all pairs.
+    """
+    out: list = [None] * len(pairs)
+    for i, r in iter_match_many(pairs, config, ground_truth=ground_truth, workers=workers, cache_dir=cache_dir,
+                                devices=devices, batch_size=batch_size, progress=progress, errors=errors):
+        out[i] = r
+    return out
+
+
+def iter_match_many(pairs, config: MatchConfig = MatchConfig(), *, ground_truth=None, workers=None, cache_dir=None,
+                    devices=None, batch_size: int = DEFAULT_BATCH, progress: bool | None = None,
+                    errors: str = "raise") -> Iterator[tuple[int, MatchResult | IsojaxError]]:
+    """`match_many` as a generator of ``(index, result)``, each pair as soon as it is finished (chunk by chunk)."""
+    if errors not in ("raise", "return"):
+        raise ConfigError(f"errors={errors!r} must be 'raise' or 'return'")
+    if int(batch_size) < 1:
+        raise ConfigError(f"batch_size={batch_size} must be at least 1")
+    pairs = [tuple(p) for p in pairs]
+    if any(len(p) != 2 for p in pairs):
+        raise ConfigError("pairs must be (source, target) pairs")
+    truths = _truths(ground_truth, len(pairs))
+    workers = _check_workers(workers)
+    from tqdm import tqdm
+
+    show = len(pairs) >= _BAR_FROM if progress is None else bool(progress)
+    bar = tqdm(total=len(pairs), file=sys.stderr, disable=not show, unit="pair", dynamic_ncols=True, leave=False)
+    try:
+        tm = StageTimer()
+        with tm("shapes"):
+            book = _Shapes(pairs, config, workers, None if cache_dir is None else GeodesicCache(cache_dir))
+        shared = {k: v / max(len(pairs), 1) for k, v in tm.totals().items() if k != "total"}
+        ready, failed = book.pair_inputs()
+        for i, e in failed:
+            if errors == "raise":
+                raise e
+            bar.update()
+            yield i, e
+        for i, res in _run_chunks(ready, book, config, truths, devices, int(batch_size), shared, errors):
+            bar.update()
+            yield i, res
+    finally:
+        bar.close()
+
+
+def _truths(ground_truth, n: int) -> list:
+    if ground_truth is None:
+        return [None] * n
+    if isinstance(ground_truth, str):
+        return [ground_truth] * n
+    truths = list(ground_truth)
+    if len(truths) != n:
+        raise ConfigError(f"ground_truth has {len(truths)} entries for {n} pairs; give one per pair (None for none)")
+    return truths
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Shapes: loaded once, sampled once per role, Dijkstra rows once
+
+
+def _spec(config: MatchConfig, role: str, radius: float | None = None) -> str:
+    """What chooses a shape's bases (the cache's key for them): the sampling options of `pipeline.sample_source`
+    (``role="source"``) or of `pipeline.sample_target` at ``radius``."""
+    d = dict(role=role, sampling=config.sampling, seed=config.seed, k=config.k)
+    d.update(radius=float(config.radius), n_bases=config.n_bases) if role == "source" else d.update(radius=radius)
+    return json.dumps(d, sort_keys=True)
+
+
+def prepare_shape(geo: MeshGeodesics, jobs, config: MatchConfig, cache: GeodesicCache | None = None) -> ShapeState:
+    """A shape's diameter, its bases for each job and the Dijkstra rows from them: from ``geo`` itself (its `memo`
+    and row cache) where it has them, else from ``cache``, else computed (and written back to ``cache``).
+
+    Args:
+      geo: the shape (its row cache and `memo` are filled).
+      jobs: ``("source", None)`` and/or ``("target", radius)``: `pipeline.sample_source` / `sample_target` calls.
+      config: the sampling options.
+      cache: optional disk cache.
+
+    Returns:
+      the `ShapeState` of the jobs' bases (``sources``/``rows``: the rows from every base); a job whose sampling
+      failed has its `IsojaxError` in place of its `Bases`.
+    """
+    specs = {_spec(config, role, radius): (role, radius) for role, radius in jobs}
+
+    def known():
+        return all(s in geo.memo for s in specs) and "diameter" in geo.__dict__ and all(
+            geo.has_rows(b.base_idx) for s in specs if not isinstance(b := geo.memo[s], Exception))
+
+    stored = None
+    if cache is not None and not known():
+        stored = cache.load(mesh_key(geo.mesh), geo.n_vertices) or ShapeState(mesh_key(geo.mesh), geo.n_vertices)
+        geo.restore(stored.diameter, stored.sources, stored.rows)
+        for s, b in stored.bases.items():
+            geo.memo.setdefault(s, b)
+    changed = stored is not None and stored.diameter is None
+    for s, (role, radius) in specs.items():
+        if s not in geo.memo:
+            try:
+                geo.memo[s] = pipeline.sample_source(geo, config) if role == "source" else \
+                    pipeline.sample_target(geo, radius, config)
+                changed = True
+            except IsojaxError as e:
+                geo.memo[s] = e
+    bases = {s: geo.memo[s] for s in specs}
+    need = [b.base_idx for b in bases.values() if not isinstance(b, Exception)]
+    need = np.unique(np.concatenate(need)) if need else np.zeros(0, np.int64)
+    changed |= not geo.has_rows(need)
+    state = ShapeState("" if stored is None else stored.key, geo.n_vertices, geo.diameter, need, geo.rows(need),
+                       bases)
+    if stored is not None and changed:
+        stored.diameter = state.diameter
+        stored.bases.update({s: b for s, b in bases.items() if not isinstance(b, Exception)})
+        stored.add_rows(state.sources, state.rows)
+        cache.save(stored)
+    return state
+
+
+def _shape_task(source, load_options: dict, jobs, config: MatchConfig, cache_dir):
+    """A worker process's share: load one shape (unless a `Mesh` came), then `prepare_shape`. Returns
+    ``(mesh, state)`` or ``(None, error)``."""
+    try:
+        mesh = load_mesh(source, **load_options)
+        cache = None if cache_dir is None else GeodesicCache(cache_dir)
+        return mesh, prepare_shape(MeshGeodesics(mesh), jobs, config, cache)
+    except IsojaxError as e:
+        return None, e
+
+
+class _Shape:
+    def __init__(self, source):
+        self.source, self.geo, self.error, self.bases = source, None, None, {}
+
+
+def _shape_id(x):
+    if isinstance(x, (str, os.PathLike)):
+        return ("path", os.path.realpath(os.fspath(x)))
+    return ("object", id(x))
+
+
+class _Shapes:
+    """Every distinct shape of the pairs, with its geodesics prepared (two rounds when ``n_bases`` sets the radius:
+    the targets' bases take the radius their sources found)."""
+
+    def __init__(self, pairs, config: MatchConfig, workers: int, cache: GeodesicCache | None):
+        self.config, self.workers, self.cache = config, workers, cache
+        self.index: dict = {}
+        self.shapes: list[_Shape] = []
+        self.pairs = [(self._add(s), self._add(t)) for s, t in pairs]
+        src = sorted({s for s, _ in self.pairs})
+        tgt = sorted({t for _, t in self.pairs})
+        jobs: dict[int, set] = {}
+        for s in src:
+            jobs.setdefault(s, set()).add(("source", None))
+        if config.n_bases is None:
+            for t in tgt:
+                jobs.setdefault(t, set()).add(("target", float(config.radius)))
+        self._prepare(jobs)
+        if config.n_bases is not None:
+            more: dict[int, set] = {}
+            for s, t in self.pairs:
+                b = self.shapes[s].bases.get(_spec(config, "source"))
+                if isinstance(b, Bases):
+                    more.setdefault(t, set()).add(("target", b.radius))
+            self._prepare(more)
+
+    def _add(self, x) -> int:
+        key = _shape_id(x)
+        if key not in self.index:
+            self.index[key] = len(self.shapes)
+            self.shapes.append(_Shape(x))
+        return self.index[key]
+
+    def _load_options(self) -> dict:
+        c = self.config
+        return dict(largest_component=c.largest_component, allow_nonmanifold=c.allow_nonmanifold)
+
+    def _prepare(self, jobs: dict[int, set]) -> None:
+        todo = {i: sorted(j, key=str) for i, j in jobs.items() if self.shapes[i].error is None}
+        if self.workers and len(todo) > 1:
+            self._prepare_in_processes(todo)
+        else:
+            for i, j in todo.items():
+                self._prepare_here(i, j)
+
+    def _prepare_here(self, i: int, jobs) -> None:
+        sh = self.shapes[i]
+        try:
+            if sh.geo is None:
+                sh.geo = sh.source if isinstance(sh.source, MeshGeodesics) else MeshGeodesics(
+                    load_mesh(sh.source, **self._load_options()))
+            state = prepare_shape(sh.geo, jobs, self.config, self.cache)
+        except IsojaxError as e:
+            sh.error = e
+            return
+        sh.bases.update(state.bases)
+
+    def _prepare_in_processes(self, todo: dict[int, list]) -> None:
+        cache_dir = None if self.cache is None else str(self.cache.folder)
+        ctx = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(max_workers=min(self.workers, len(todo)), mp_context=ctx) as ex:
+            futures = {}
+            for i, jobs in todo.items():
+                sh = self.shapes[i]
+                src = sh.geo.mesh if sh.geo is not None else \
+                    sh.source.mesh if isinstance(sh.source, MeshGeodesics) else sh.source
+                futures[ex.submit(_shape_task, src, self._load_options(), jobs, self.config, cache_dir)] = i
+            for f in concurrent.futures.as_completed(futures):
+                i = futures[f]
+                sh = self.shapes[i]
+                try:
+                    mesh, state = f.result()
+                except (concurrent.futures.BrokenExecutor, OSError, EOFError):  # a worker died: do it here
+                    self._prepare_here(i, todo[i])
+                    continue
+                if mesh is None:
+                    sh.error = state
+                    continue
+                if sh.geo is None:
+                    sh.geo = sh.source if isinstance(sh.source, MeshGeodesics) else MeshGeodesics(mesh)
+                sh.geo.restore(state.diameter, state.sources, state.rows)
+                for spec, b in state.bases.items():
+                    sh.geo.memo.setdefault(spec, b)
+                sh.bases.update(state.bases)
+
+    def pair_inputs(self):
+        """``(ready, failed)``: ``[(i, geo_src, geo_tgt, b_src, b_tgt)]`` and ``[(i, error)]``."""
+        ready, failed = [], []
+        for i, (s, t) in enumerate(self.pairs):
+            S, T = self.shapes[s], self.shapes[t]
+            err = S.error or T.error
+            b_src = S.bases.get(_spec(self.config, "source")) if err is None else None
+            if err is None and isinstance(b_src, Exception):
+                err = b_src
+            b_tgt = T.bases.get(_spec(self.config, "target", b_src.radius)) if err is None else None
+            if err is None and isinstance(b_tgt, Exception):
+                err = b_tgt
+            if err is None:
+                ready.append((i, S.geo, T.geo, b_src, b_tgt))
+            else:
+                failed.append((i, err))
+        return ready, failed
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# Batched JAX stages
+
+
+@functools.lru_cache(maxsize=64)
+def _batched(devices: tuple, k: int, n_candidates: int, chunk: int, sigma: float, weights: tuple, tol: float,
+             mode: str, moves: str, max_sweeps: int, max_neighbors: int, max_ties: int):
+    """The three jitted, vmapped stages for one set of static options, sharded over ``devices`` when several.
+
+    Each traces once per (bucket size, batch size, dtype, kappa or not): a second chunk of the same shape compiles
+    nothing.
+    """
+    import jax
+
+    from .assignment import hungarian
+    from .batch import refine_stage, spectral_stage
+
+    def spec_fn(D_src, D_tgt, mask_src, mask_tgt, kappa):
+        return jax.vmap(lambda a, b, c, d, e: spectral_stage(a, b, c, d, e, weights, sigma=sigma, k=k,
+                                                             n_candidates=n_candidates, chunk=chunk))(
+            D_src, D_tgt, mask_src, mask_tgt, kappa)
+
+    def hungarian_fn(cost, mask_src, mask_tgt):
+        return jax.vmap(jax.vmap(hungarian, in_axes=(0, None, None)))(cost, mask_src, mask_tgt)
+
+    def refine_fn(D_src, D_tgt, perm0, mask_src, mask_tgt, cutoff):
+        return jax.vmap(lambda a, b, p, x, y, c: refine_stage(
+            a, b, p, x, y, neighbor_cutoff=c, tol=tol, mode=mode, moves=moves, max_sweeps=max_sweeps,
+            max_neighbors=max_neighbors, max_ties=max_ties))(D_src, D_tgt, perm0, mask_src, mask_tgt, cutoff)
+
+    if len(devices) > 1:
+        from jax.sharding import Mesh, PartitionSpec
+
+        mesh = Mesh(np.array(devices), ("pairs",))
+
+        def shard(f):  # every device runs the vmapped stage on its own slice of the pairs: no communication
+            return jax.shard_map(f, mesh=mesh, in_specs=PartitionSpec("pairs"), out_specs=PartitionSpec("pairs"))
+
+        spec_fn, hungarian_fn, refine_fn = shard(spec_fn), shard(hungarian_fn), shard(refine_fn)
+    return jax.jit(spec_fn), jax.jit(hungarian_fn), jax.jit(refine_fn)
+
+
+def _place(devices: tuple, tree):
+    """Host arrays onto the devices: split along the pair axis when there are several."""
+    import jax
+
+    if len(devices) > 1:
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+        where = NamedSharding(Mesh(np.array(devices), ("pairs",)), PartitionSpec("pairs"))
+    else:
+        where = devices[0]
+    return jax.device_put(tree, where)
+
+
+def _padded_count(b: int, n_devices: int) -> int:
+    """Pairs in a chunk of ``b``: the next power of two, at least one per device, a multiple of the device count."""
+    p = 1 << max(b - 1, 0).bit_length()
+    p = max(p, n_devices)
+    return -(-p // n_devices) * n_devices
+
+
+def _run_chunks(ready, book: _Shapes, config: MatchConfig, truths, devices, batch_size: int, shared: dict,
+                errors: str):
+    import jax
+
+    devices = tuple(jax.local_devices() if devices is None else devices)
+    if not devices:
+        raise ConfigError("devices= is empty; pass JAX devices (default: jax.local_devices())")
+    n_candidates = 1 if config.flips == "paper" else min(config.flip_candidates, 2**config.k)
+    stages = _batched(devices, config.k, n_candidates, config.sign_chunk, float(config.sigma),
+                      tuple(map(float, config.curvature_weights)), float(config.tol), config.greedy, config.moves,
+                      config.max_sweeps, config.max_neighbors, config.max_ties)
+    # Pairs grouped by the size `match` pads them to, in input order within a group.
+    groups: dict[int, list] = {}
+    for item in ready:
+        i, geo_src, geo_tgt, b_src, b_tgt = item
+        groups.setdefault(bucket_size(max(b_src.n, b_tgt.n)), []).append(item)
+    for P in sorted(groups):
+        items = groups[P]
+        for c in range(0, len(items), batch_size):
+            yield from _chunk(items[c:c + batch_size], P, book, config, truths, devices, stages, shared, errors)
+
+
+def _chunk(items, P: int, book: _Shapes, config: MatchConfig, truths, devices, stages, shared: dict, errors: str):
+    spec_fn, hungarian_fn, refine_fn = stages
+    tm = StageTimer()
+    with tm("base_geodesics"):
+        D = [(g_s.pairwise(b_s.base_idx), g_t.pairwise(b_t.base_idx)) for _, g_s, g_t, b_s, b_t in items]
+        padded = [pad_pair(Ds, Dt, size=P) for Ds, Dt in D]
+        kappas = [pipeline.curvature_term(pp, g_s, g_t, b_s, b_t, config)
+                  for pp, (_, g_s, g_t, b_s, b_t) in zip(padded, items, strict=True)]
+    B = _padded_count(len(items), len(devices))
+    fill = list(range(len(items))) + [len(items) - 1] * (B - len(items))  # batch padding: copies, discarded
+
+    def stack(xs):
+        return np.stack([xs[j] for j in fill])
+
+    Ds, Dt = stack([p.D_src for p in padded]), stack([p.D_tgt for p in padded])
+    ms, mt = stack([p.mask_src for p in padded]), stack([p.mask_tgt for p in padded])
+    kappa = None if kappas[0] is None else stack(kappas)
+    with tm("spectral"):  # Sec. 4
+        spec = spec_fn(*_place(devices, (Ds, Dt, ms, mt, kappa)))
+        jax_block(spec)
+    with tm("assignment"):  # Sec. 5.1
+        if config.assignment_solver == "jax":
+            perm0 = np.asarray(hungarian_fn(spec.cost, *_place(devices, (ms, mt))))
+        else:
+            cost = np.asarray(spec.cost)
+            perm0 = np.stack([pipeline.assign(cost[j], padded[min(j, len(items) - 1)], config) for j in range(B)])
+    with tm("greedy"):  # Sec. 5.2
+        radii = [b_s.radius for _, _, _, b_s, _ in items]
+        cutoffs = np.array([config.neighbor_cutoff(radii[j]) for j in fill], dtype=Ds.dtype)
+        cands = refine_fn(*_place(devices, (Ds, Dt, perm0, ms, mt, cutoffs)))
+        cands = Candidates(*(np.asarray(x) for x in cands))
+    spec = SpectralOutput(*(np.asarray(x) for x in spec))
+    batch_share = {k: v / len(items) for k, v in tm.totals().items() if k != "total"}
+    for j, (i, g_s, g_t, b_s, b_t) in enumerate(items):
+        own = StageTimer()
+        try:
+            with own("orientation"):
+                result, frames = pipeline.finish(g_s, g_t, b_s, b_t, D[j][0], D[j][1],
+                                                 SpectralOutput(*(x[j] for x in spec)),
+                                                 Candidates(*(x[j] for x in cands)), config)
+            if truths[i] is not None:
+                with own("ground_truth"):
+                    result = pipeline.score(result, g_s, g_t, b_s, b_t, truths[i], frames)
+        except IsojaxError as e:
+            if errors == "raise":
+                raise
+            yield i, e
+            continue
+        t = dict(shared)
+        for part in (batch_share, own.totals()):
+            for k, v in part.items():
+                if k != "total":
+                    t[k] = t.get(k, 0.0) + v
+        t["total"] = sum(t.values())
+        yield i, dataclasses.replace(result, timings=t)
+
+
+def jax_block(tree) -> None:
+    """Wait for a pytree of JAX arrays (so a stage's time is its own, not the next one's)."""
+    import jax
+
+    jax.block_until_ready(tree)
