@@ -2,9 +2,10 @@
 
     mesh -> geodesics -> base vertices -> spectral embedding -> sign flips -> assignment -> greedy -> orientation
 
-`match` runs the whole method on one pair, `match_many` on many pairs at once (shared geodesics, vmapped stages); the names below are what a user needs, and every other name is
-reachable from its module (`isojax.greedy.greedy`, `isojax.orientation`, `isojax.eval.metrics`, ...). Names are
-imported on first use, so ``import isojax`` (and ``isojax --help``) does not load JAX until a JAX stage is asked for.
+`match` runs the whole method on one pair, `match_many` many pairs at once; the names below are what a user needs,
+and every other name is reachable from its module (`isojax.greedy.greedy`, `isojax.orientation`, `isojax.eval.metrics`,
+...). Names are imported on first use, so ``import isojax`` (and ``isojax --help``) does not load JAX until a JAX stage
+is asked for.
 """
 
 from __future__ import annotations
@@ -80,8 +81,8 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from .eval.datasets import open_dataset as open_dataset
     from .eval.evaluation import run_evaluation as run_evaluation
     from .geodesics import MeshGeodesics as MeshGeodesics
-    from .mesh import Mesh as Mesh
     from .many import match_many as match_many
+    from .mesh import Mesh as Mesh
     from .mesh import load_mesh as load_mesh
     from .pipeline import match as match
     from .pipeline import prepare as prepare
