@@ -346,8 +346,11 @@ def _batched(devices: tuple, k: int, n_candidates: int, chunk: int, sigma: float
 
         mesh = Mesh(np.array(devices), ("pairs",))
 
-        def shard(f):  # every device runs the vmapped stage on its own slice of the pairs: no communication
-            return jax.shard_map(f, mesh=mesh, in_specs=PartitionSpec("pairs"), out_specs=PartitionSpec("pairs"))
+        def shard(f):
+            # Every device runs the vmapped stage on its own slice of the pairs, with no communication. The kernels'
+            # loops start from constants (not varying over the devices), which the vma check would reject.
+            return jax.shard_map(f, mesh=mesh, in_specs=PartitionSpec("pairs"), out_specs=PartitionSpec("pairs"),
+                                 check_vma=False)
 
         spec_fn, hungarian_fn, refine_fn = shard(spec_fn), shard(hungarian_fn), shard(refine_fn)
     return jax.jit(spec_fn), jax.jit(hungarian_fn), jax.jit(refine_fn)

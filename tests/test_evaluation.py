@@ -180,3 +180,102 @@ def test_real_vts_dataset_has_symmetric_truth(data_dir):
     pairs = ds.pairs()
     assert len(pairs) == 22  # the test_pairs.txt pairs with both shapes present
     assert all(p.symmetric is not None for p in pairs)
+
+
+def _poses(folder: Path, n: int = 3) -> list[Path]:
+    """``n`` poses of the demo creature, one connectivity, in ``folder``."""
+    pair = make_demo_pair(resolution=40)
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for k in range(n):
+        t = k / max(n - 1, 1)
+        paths.append(folder / f"p{k}.off")
+        _write_off(paths[-1], (1 - t) * pair.source_vertices + t * pair.target_vertices, pair.faces)
+    return paths
+
+
+def test_evaluate_skips_only_the_bad_meshes_pairs(tmp_path, capsys):
+    seq = tmp_path / "poses"
+    paths = _poses(seq)
+    (seq / "broken.off").write_text("OFF\n3 1 0\n0 0 0\n1 0\n")  # unreadable: no digest, in no pair
+    V = trimesh.load(paths[0], process=False).vertices.copy()
+    V[5] = np.nan  # readable, same faces (same group), but not a valid mesh
+    _write_off(seq / "nan.off", V, trimesh.load(paths[0], process=False).faces)
+    out = tmp_path / "report"
+    code = main(["evaluate", str(seq), "-o", str(out), "--pairs", "all", "--radius", "0.15", "--no-cache"])
+    captured = capsys.readouterr()
+    assert code == 0 and "Traceback" not in captured.err
+    skipped = [line for line in captured.err.splitlines() if line.startswith("isojax: skipped")]
+    assert len(skipped) == 1 + 7  # broken.off, and the 7 ordered pairs (self-pair included) with nan.off
+    assert all(len(line) < 400 for line in skipped)
+    rows = [json.loads(line) for line in (out / "pairs.jsonl").read_text().splitlines()]
+    done = {r["pair"] for r in rows}
+    assert done == {f"p{a}-p{b}" for a in range(3) for b in range(3)}  # every ordered pair, self-pairs included
+    summary = (out / "summary.md").read_text()
+    assert "## Skipped (8)" in summary and "broken.off" in summary and "nan-p0" in summary
+    table = (out / "pairs.md").read_text()
+    assert all(f"| {name} |" in table for name in done)
+
+
+def _interrupt_after_first_chunk(monkeypatch, signum, seen):
+    """evaluate_chunk that sends ``signum`` to this process when asked for its second chunk, after noting what
+    pairs.jsonl already holds (the first chunk's records must be there: they are written as pairs finish)."""
+    import os
+
+    from isojax.eval import evaluation
+
+    real = evaluation.evaluate_chunk
+    calls = []
+
+    def chunk(pairs, *args, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            seen.append(len(seen_file[0].read_text().splitlines()))
+            os.kill(os.getpid(), signum)  # the handler raises at the next bytecode
+        yield from real(pairs, *args, **kw)
+
+    seen_file = []
+    monkeypatch.setattr(evaluation, "evaluate_chunk", chunk)
+    return seen_file
+
+
+@pytest.mark.parametrize("signame", ["SIGTERM", "SIGINT"])
+def test_a_signal_keeps_the_finished_pairs_and_resume_continues(tmp_path, monkeypatch, capsys, signame):
+    import signal as signal_module
+
+    from isojax.eval.evaluation import Interrupted, run_evaluation
+
+    seq, out = tmp_path / "poses", tmp_path / "report"
+    _poses(seq)
+    signum = getattr(signal_module, signame)
+    seen: list = []
+    seen_file = _interrupt_after_first_chunk(monkeypatch, signum, seen)
+    seen_file.append(out / "pairs.jsonl")
+    args = ["evaluate", str(seq), "-o", str(out), "--pairs", "all", "--radius", "0.15", "--no-cache", "--quiet"]
+    if signame == "SIGINT":  # through the command line: exit status 128 + 2
+        assert main(args) == 130
+        assert "--resume" in capsys.readouterr().err
+    else:
+        with pytest.raises(Interrupted) as e:
+            run_evaluation(seq, out, pairs_file="all", config=isojax.MatchConfig(radius=0.15), progress=None)
+        assert e.value.signum == signum
+    assert signal_module.getsignal(signum) is not None  # the handler was put back
+    first = [json.loads(line) for line in (out / "pairs.jsonl").read_text().splitlines()]
+    assert seen == [len(first)] and len(first) == 3 * 4  # the first chunk (3 pairs x 4 records) was on disk
+    assert "| poses | isojax L2 | 3 |" in (out / "summary.md").read_text()  # the summary of what finished
+    monkeypatch.undo()
+    assert main(args + ["--resume"]) == 0
+    rows = [json.loads(line) for line in (out / "pairs.jsonl").read_text().splitlines()]
+    assert rows[: len(first)] == first
+    keys = [(r["pair"], r["method"]) for r in rows]
+    assert len(keys) == len(set(keys)) == 9 * 4
+    assert "| poses | isojax L2 | 9 |" in (out / "summary.md").read_text()
+
+
+def test_resume_refuses_another_runs_records(tmp_path, capsys):
+    seq, out = tmp_path / "poses", tmp_path / "report"
+    _poses(seq, 2)
+    assert main(["evaluate", str(seq), "-o", str(out), "--radius", "0.15", "--no-cache", "--quiet"]) == 0
+    assert main(["evaluate", str(seq), "-o", str(out), "--radius", "0.15", "--no-cache", "--quiet", "--seed", "3",
+                 "--resume"]) == 2
+    assert "written by another run" in capsys.readouterr().err

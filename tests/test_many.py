@@ -1,0 +1,137 @@
+"""match_many: equal to match pair by pair, padded pairs and batch copies carry no weight, no recompilation of a
+second batch, per-pair errors, processes over shapes and the disk cache, sharding over 4 forced CPU devices."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import isojax
+from isojax.demo import make_demo_pair
+from isojax.eval.protocol import shuffle_and_move
+from isojax.many import match_many
+
+
+@pytest.fixture(scope="module")
+def shapes():
+    p = make_demo_pair(resolution=40)
+    rest = isojax.load_mesh((p.source_vertices, p.faces), name="rest")
+    walk = isojax.load_mesh((p.target_vertices, p.faces), name="walk")
+    return [rest, walk, shuffle_and_move(walk, seed=2).mesh]
+
+
+def all_pairs(shapes):
+    return [(a, b) for a in shapes for b in shapes]
+
+
+def assert_same(got, want):
+    np.testing.assert_array_equal(got.base_idx_src, want.base_idx_src)
+    np.testing.assert_array_equal(got.base_idx_tgt, want.base_idx_tgt)
+    np.testing.assert_array_equal(got.perm_initial, want.perm_initial)
+    np.testing.assert_array_equal(got.perm, want.perm)
+    assert got.chosen == want.chosen and got.n_sweeps == want.n_sweeps and got.radius == want.radius
+    np.testing.assert_array_equal(got.signs, want.signs)
+    # float32 kernels batched by vmap round differently in the last bits.
+    np.testing.assert_allclose(got.sign_scores, want.sign_scores, rtol=1e-4)
+    for name in ("d_iso", "d_iso_initial", "v_iso_max"):
+        assert getattr(got, name) == pytest.approx(getattr(want, name), rel=1e-5, abs=1e-7), name
+    assert got.orientation == pytest.approx(want.orientation, nan_ok=True)
+    if want.ground_truth is not None:
+        for k in ("d_ground", "d_ground_initial", "d_ground_floor"):
+            assert got.ground_truth[k] == pytest.approx(want.ground_truth[k], rel=1e-6), k
+
+
+@pytest.mark.parametrize("config", [
+    isojax.MatchConfig(radius=0.12),
+    isojax.MatchConfig(radius=0.12, flips="orientation", assignment_solver="jax"),
+    isojax.MatchConfig(n_bases=30, assignment_cost="l2+curvature", greedy="batched", moves="swap"),
+], ids=["paper", "orientation+jax-hungarian", "n_bases+curvature+batched+swap"])
+def test_match_many_equals_match_pair_by_pair(shapes, config):
+    pairs = all_pairs(shapes)  # 9 pairs, self-pairs included, one chunk padded to 16 pairs
+    # (identity is the truth only between the first two, but any same-size map scores the same way in both)
+    got = match_many(pairs, config, ground_truth="identity")
+    assert len(got) == len(pairs)
+    for (a, b), r in zip(pairs, got, strict=True):  # input order
+        assert_same(r, isojax.match(a, b, config, ground_truth="identity"))
+    assert set(got[0].timings) >= {"shapes", "spectral", "assignment", "greedy", "orientation", "total"}
+
+
+def test_batch_padding_and_neighbours_change_nothing(shapes, count_compiles):
+    config = isojax.MatchConfig(radius=0.12)
+    pairs = all_pairs(shapes)
+    alone = match_many(pairs[1:2], config)[0]  # a batch of one
+    many = match_many(pairs, config, batch_size=3)  # chunks of 3 pairs padded to 4 with copies
+    assert_same(many[1], alone)
+    np.testing.assert_array_equal(many[1].perm, match_many(pairs, config)[1].perm)
+    # A second batch of the same bucket and batch size compiles nothing.
+    with count_compiles() as c:
+        match_many(pairs[::-1], config, batch_size=3)
+    assert c.n == 0
+
+
+def test_a_bad_shape_fails_only_its_pairs(shapes):
+    config = isojax.MatchConfig(radius=0.12)
+    tiny = isojax.load_mesh((np.eye(3), [[0, 1, 2]]), name="tiny")  # one triangle: too few bases
+    pairs = [(shapes[0], shapes[1]), (tiny, shapes[1]), (shapes[1], tiny)]
+    out = match_many(pairs, config, errors="return")
+    assert isinstance(out[0], isojax.MatchResult)
+    assert isinstance(out[1], isojax.ConfigError) and isinstance(out[2], isojax.ConfigError)
+    assert "tiny" in str(out[1])
+    with pytest.raises(isojax.ConfigError, match="tiny"):
+        match_many(pairs, config)
+    with pytest.raises(isojax.ConfigError, match="one per pair"):
+        match_many(pairs, config, ground_truth=["identity"])
+
+
+def test_processes_over_shapes_and_the_disk_cache(shapes, tmp_path, monkeypatch):
+    config = isojax.MatchConfig(radius=0.12)
+    files = []
+    for i, m in enumerate(shapes):
+        files.append(tmp_path / f"s{i}.off")
+        m.to_trimesh().export(files[-1])
+    pairs = [(a, b) for a in files for b in files]  # paths: each file is read once
+    want = match_many(pairs, config)
+    cache = tmp_path / "cache"
+    got = match_many(pairs, config, workers=2, cache_dir=cache)
+    for g, w in zip(got, want, strict=True):
+        assert_same(g, w)
+    assert len(list(cache.glob("*.npz"))) == 3
+    # From the cache: no Dijkstra at all (diameter, sampling balls and rows all come from the files).
+    from isojax import geodesics
+
+    calls = []
+    real = geodesics.csgraph.dijkstra
+    monkeypatch.setattr(geodesics.csgraph, "dijkstra", lambda *a, **k: calls.append(1) or real(*a, **k))
+    again = match_many(pairs, config, cache_dir=cache)
+    assert calls == []
+    for g, w in zip(again, want, strict=True):
+        assert_same(g, w)
+
+
+_SHARDED = textwrap.dedent("""
+    import json, jax, numpy as np, isojax
+    from isojax.demo import make_demo_pair
+    p = make_demo_pair(resolution=40)
+    a = isojax.load_mesh((p.source_vertices, p.faces)); b = isojax.load_mesh((p.target_vertices, p.faces))
+    pairs = [(a, b), (b, a), (a, a), (b, b), (a, b)]
+    cfg = isojax.MatchConfig(radius=0.12, assignment_solver="jax")
+    one = isojax.match_many(pairs, cfg, devices=jax.devices()[:1])
+    four = isojax.match_many(pairs, cfg, devices=jax.devices())
+    print(json.dumps(dict(n=len(jax.devices()), same=[bool(np.array_equal(x.perm, y.perm) and
+        np.array_equal(x.perm_initial, y.perm_initial) and abs(x.d_iso - y.d_iso) <= 1e-6 * max(x.d_iso, 1e-9))
+        for x, y in zip(one, four)])))
+""")
+
+
+def test_sharded_over_four_cpu_devices_equals_one_device():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", _SHARDED], capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["n"] == 4 and all(res["same"])
