@@ -36,7 +36,7 @@ from .mesh import load_mesh
 from .result import MatchResult
 from .sampling import Bases
 
-__all__ = ["match_many", "iter_match_many", "prepare_shape", "DEFAULT_BATCH"]
+__all__ = ["match_many", "iter_match_many", "prepare_shape", "padded_items", "stage_batch", "DEFAULT_BATCH"]
 
 #: Pairs per vmapped call (at most). A chunk is padded to a power of two pairs (a multiple of the device count), so
 #: a handful of batch shapes is ever compiled.
@@ -383,10 +383,7 @@ def _run_chunks(ready, book: _Shapes, config: MatchConfig, truths, devices, batc
     devices = tuple(jax.local_devices() if devices is None else devices)
     if not devices:
         raise ConfigError("devices= is empty; pass JAX devices (default: jax.local_devices())")
-    n_candidates = 1 if config.flips == "paper" else min(config.flip_candidates, 2**config.k)
-    stages = _batched(devices, config.k, n_candidates, config.sign_chunk, float(config.sigma),
-                      tuple(map(float, config.curvature_weights)), float(config.tol), config.greedy, config.moves,
-                      config.max_sweeps, config.max_neighbors, config.max_ties)
+    stages = _stages_for(config, devices)
     # Pairs grouped by the size `match` pads them to, in input order within a group.
     groups: dict[int, list] = {}
     for item in ready:
@@ -398,23 +395,31 @@ def _run_chunks(ready, book: _Shapes, config: MatchConfig, truths, devices, batc
             yield from _chunk(items[c:c + batch_size], P, book, config, truths, devices, stages, shared, errors)
 
 
-def _chunk(items, P: int, book: _Shapes, config: MatchConfig, truths, devices, stages, shared: dict, errors: str):
+def stage_batch(padded: list, radii: list, config: MatchConfig, devices, stages=None) -> tuple:
+    """The JAX stages of one chunk of pairs padded to one size: spectral_stage, the Hungarian and refine_stage, one
+    vmapped call each (the scipy Hungarian is looped).
+
+    Args:
+      padded: `PaddedPair` of each pair (one size); radii: each pair's patch radius.
+      config: the options; devices: a tuple of JAX devices; stages: `_batched`'s functions (default: for config).
+
+    Returns:
+      ``(spec, cands, timer)``: NumPy `SpectralOutput` and `Candidates` with a leading pair axis (the chunk's pairs,
+      then batch-padding copies), and the `StageTimer` of the three stages.
+    """
+    stages = stages or _stages_for(config, devices)
     spec_fn, hungarian_fn, refine_fn = stages
-    tm = StageTimer()
-    with tm("base_geodesics"):
-        D = [(g_s.pairwise(b_s.base_idx), g_t.pairwise(b_t.base_idx)) for _, g_s, g_t, b_s, b_t in items]
-        padded = [pad_pair(Ds, Dt, size=P) for Ds, Dt in D]
-        kappas = [pipeline.curvature_term(pp, g_s, g_t, b_s, b_t, config)
-                  for pp, (_, g_s, g_t, b_s, b_t) in zip(padded, items, strict=True)]
-    B = _padded_count(len(items), len(devices))
-    fill = list(range(len(items))) + [len(items) - 1] * (B - len(items))  # batch padding: copies, discarded
+    n = len(padded)
+    B = _padded_count(n, len(devices))
+    fill = list(range(n)) + [n - 1] * (B - n)  # batch padding: copies of the last pair, discarded
 
     def stack(xs):
         return np.stack([xs[j] for j in fill])
 
     Ds, Dt = stack([p.D_src for p in padded]), stack([p.D_tgt for p in padded])
     ms, mt = stack([p.mask_src for p in padded]), stack([p.mask_tgt for p in padded])
-    kappa = None if kappas[0] is None else stack(kappas)
+    kappa = None if padded[0].kappa is None else stack([p.kappa for p in padded])
+    tm = StageTimer()
     with tm("spectral"):  # Sec. 4
         spec = spec_fn(*_place(devices, (Ds, Dt, ms, mt, kappa)))
         jax_block(spec)
@@ -423,14 +428,45 @@ def _chunk(items, P: int, book: _Shapes, config: MatchConfig, truths, devices, s
             perm0 = np.asarray(hungarian_fn(spec.cost, *_place(devices, (ms, mt))))
         else:
             cost = np.asarray(spec.cost)
-            perm0 = np.stack([pipeline.assign(cost[j], padded[min(j, len(items) - 1)], config) for j in range(B)])
+            perm0 = np.stack([pipeline.assign(cost[j], padded[fill[j]].pair, config) for j in range(B)])
     with tm("greedy"):  # Sec. 5.2
-        radii = [b_s.radius for _, _, _, b_s, _ in items]
         cutoffs = np.array([config.neighbor_cutoff(radii[j]) for j in fill], dtype=Ds.dtype)
         cands = refine_fn(*_place(devices, (Ds, Dt, perm0, ms, mt, cutoffs)))
         cands = Candidates(*(np.asarray(x) for x in cands))
-    spec = SpectralOutput(*(np.asarray(x) for x in spec))
-    batch_share = {k: v / len(items) for k, v in tm.totals().items() if k != "total"}
+    return SpectralOutput(*(np.asarray(x) for x in spec)), cands, tm
+
+
+class _Padded:
+    """A `PaddedPair` and its curvature term."""
+
+    def __init__(self, pair, kappa):
+        self.pair, self.kappa = pair, kappa
+        self.D_src, self.D_tgt, self.mask_src, self.mask_tgt = pair.D_src, pair.D_tgt, pair.mask_src, pair.mask_tgt
+
+
+def _stages_for(config: MatchConfig, devices: tuple):
+    n_candidates = 1 if config.flips == "paper" else min(config.flip_candidates, 2**config.k)
+    return _batched(tuple(devices), config.k, n_candidates, config.sign_chunk, float(config.sigma),
+                    tuple(map(float, config.curvature_weights)), float(config.tol), config.greedy, config.moves,
+                    config.max_sweeps, config.max_neighbors, config.max_ties)
+
+
+def padded_items(items, P: int, config: MatchConfig):
+    """``(D, padded)``: each pair's ``(D_src, D_tgt)`` and its padded form for `stage_batch`."""
+    D = [(g_s.pairwise(b_s.base_idx), g_t.pairwise(b_t.base_idx)) for _, g_s, g_t, b_s, b_t in items]
+    padded = []
+    for (Ds, Dt), (_, g_s, g_t, b_s, b_t) in zip(D, items, strict=True):
+        pp = pad_pair(Ds, Dt, size=P)
+        padded.append(_Padded(pp, pipeline.curvature_term(pp, g_s, g_t, b_s, b_t, config)))
+    return D, padded
+
+
+def _chunk(items, P: int, book: _Shapes, config: MatchConfig, truths, devices, stages, shared: dict, errors: str):
+    tm = StageTimer()
+    with tm("base_geodesics"):
+        D, padded = padded_items(items, P, config)
+    spec, cands, st = stage_batch(padded, [b_s.radius for _, _, _, b_s, _ in items], config, devices, stages)
+    batch_share = {k: v / len(items) for part in (tm.totals(), st.totals()) for k, v in part.items() if k != "total"}
     for j, (i, g_s, g_t, b_s, b_t) in enumerate(items):
         own = StageTimer()
         try:
