@@ -318,10 +318,14 @@ class _Shapes:
 @functools.lru_cache(maxsize=64)
 def _batched(devices: tuple, k: int, n_candidates: int, chunk: int, sigma: float, weights: tuple, tol: float,
              mode: str, moves: str, max_sweeps: int, max_neighbors: int, max_ties: int):
-    """The three jitted, vmapped stages for one set of static options, sharded over ``devices`` when several.
+    """The three jitted, batched stages for one set of static options, sharded over ``devices`` when several.
 
-    Each traces once per (bucket size, batch size, dtype, kappa or not): a second chunk of the same shape compiles
-    nothing.
+    The spectral stage and the Hungarian are vmapped over the pairs. The greedy is vmapped on an accelerator; on a
+    CPU its pairs are mapped one after the other inside the same call (`jax.lax.map`): vmap turns the greedy's
+    data-dependent branches into selects that compute both sides, and its loops run until the slowest pair of the
+    batch has converged, which on a CPU costs 2-3x per pair more than it saves. Either way each pair's result is the
+    single-pair kernel's. Each traces once per (bucket size, batch size, dtype, kappa or not): a second chunk of the
+    same shape compiles nothing.
     """
     import jax
 
@@ -336,10 +340,16 @@ def _batched(devices: tuple, k: int, n_candidates: int, chunk: int, sigma: float
     def hungarian_fn(cost, mask_src, mask_tgt):
         return jax.vmap(jax.vmap(hungarian, in_axes=(0, None, None)))(cost, mask_src, mask_tgt)
 
+    def refine_one(args):
+        a, b, p, x, y, c = args
+        return refine_stage(a, b, p, x, y, neighbor_cutoff=c, tol=tol, mode=mode, moves=moves, max_sweeps=max_sweeps,
+                            max_neighbors=max_neighbors, max_ties=max_ties)
+
+    vmapped = devices[0].platform != "cpu"
+
     def refine_fn(D_src, D_tgt, perm0, mask_src, mask_tgt, cutoff):
-        return jax.vmap(lambda a, b, p, x, y, c: refine_stage(
-            a, b, p, x, y, neighbor_cutoff=c, tol=tol, mode=mode, moves=moves, max_sweeps=max_sweeps,
-            max_neighbors=max_neighbors, max_ties=max_ties))(D_src, D_tgt, perm0, mask_src, mask_tgt, cutoff)
+        args = (D_src, D_tgt, perm0, mask_src, mask_tgt, cutoff)
+        return jax.vmap(lambda *a: refine_one(a))(*args) if vmapped else jax.lax.map(refine_one, args)
 
     if len(devices) > 1:
         from jax.sharding import Mesh, PartitionSpec
@@ -407,9 +417,11 @@ def stage_batch(padded: list, radii: list, config: MatchConfig, devices, stages=
       ``(spec, cands, timer)``: NumPy `SpectralOutput` and `Candidates` with a leading pair axis (the chunk's pairs,
       then batch-padding copies), and the `StageTimer` of the three stages.
     """
+    n = len(padded)
+    if n == 1 and len(devices) == 1:
+        return _stage_one(padded[0], radii[0], config, devices[0])
     stages = stages or _stages_for(config, devices)
     spec_fn, hungarian_fn, refine_fn = stages
-    n = len(padded)
     B = _padded_count(n, len(devices))
     fill = list(range(n)) + [n - 1] * (B - n)  # batch padding: copies of the last pair, discarded
 
@@ -434,6 +446,23 @@ def stage_batch(padded: list, radii: list, config: MatchConfig, devices, stages=
         cands = refine_fn(*_place(devices, (Ds, Dt, perm0, ms, mt, cutoffs)))
         cands = Candidates(*(np.asarray(x) for x in cands))
     return SpectralOutput(*(np.asarray(x) for x in spec)), cands, tm
+
+
+def _stage_one(p, radius: float, config: MatchConfig, device) -> tuple:
+    """`stage_batch` of a lone pair: `match`'s own stage calls (nothing to batch), with a pair axis added."""
+    import jax
+
+    tm = StageTimer()
+    with jax.default_device(device):
+        with tm("spectral"):
+            spec = pipeline.spectral(p.pair, p.kappa, config)
+            jax_block(spec)
+        with tm("assignment"):
+            perm0 = pipeline.assign(spec.cost, p.pair, config)
+        with tm("greedy"):
+            cands = pipeline.refine(p.pair, perm0, radius, config)
+    return (SpectralOutput(*(np.asarray(x)[None] for x in spec)), Candidates(*(np.asarray(x)[None] for x in cands)),
+            tm)
 
 
 class _Padded:

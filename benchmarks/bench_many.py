@@ -1,0 +1,215 @@
+"""match_many: batched JAX-stage throughput, FAUST all ordered pairs end to end, and one pair against match.
+
+1. JAX stages only (geodesics, bases and padded distances prepared beforehand), pairs/s at about n = 50, 100, 200
+   bases (``n_bases``) for batches of 1, 8, 64 and 512 pairs, through `isojax.many.stage_batch` (what match_many
+   runs per chunk: vmapped spectral_stage, the scipy Hungarian looped, vmapped refine_stage), against, on the same
+   cached shapes and pairs, a loop of `match`'s own JAX stages (pipeline.spectral / assign / refine per pair) and a
+   loop of whole `isojax.match` calls. Warm: one compiling run first; the median of ``--repeats``.
+2. End to end: all ordered pairs of distinct shapes of ../shared/data/faust_5k_bcicp (20 shapes, 380 pairs), from
+   the files, geodesics included, each in a fresh process: with an empty geodesic cache, then from that cache, then
+   from it with JAX's persistent compilation cache warm too; peak memory (VmHWM) of each process.
+3. One pair, warm, cached shapes: ``match_many([pair])`` against ``match(pair)``.
+
+Timings on a shared machine are noisy; compare the ratios, measured in one process (or back to back).
+
+    python benchmarks/bench_many.py [--n 50 100 200] [--batches 1 8 64 512] [--repeats 3] [--skip-e2e]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common as C  # noqa: E402
+
+FAUST = C.DATA / "faust_5k_bcicp" / "vtx_5k"
+
+
+def faust_paths() -> list[Path]:
+    paths = sorted(FAUST.glob("tr_reg_0*.off"))
+    if len(paths) != 20:
+        sys.exit(f"need the 20 FAUST shapes in {FAUST} (set ISOJAX_DATA)")
+    return paths
+
+
+def throughput(n_bases: int, batches, repeats: int) -> list[list[str]]:
+    import jax
+
+    import isojax
+    from isojax import pipeline
+    from isojax.many import _Shapes, padded_items, stage_batch
+
+    config = isojax.MatchConfig(n_bases=n_bases)
+    geos = [isojax.MeshGeodesics(isojax.load_mesh(str(p))) for p in faust_paths()]
+    ordered = [(a, b) for a in geos for b in geos if a is not b]
+    book = _Shapes(ordered, config, 0, None)  # diameters, bases and rows of every shape, once
+    ready, failed = book.pair_inputs()
+    assert not failed
+    devices = tuple(jax.local_devices())
+    rows = []
+    for B in batches:
+        items = [ready[j % len(ready)] for j in range(B)]
+        groups: dict = {}  # by bucket, as match_many groups them
+        for x in items:
+            groups.setdefault(isojax.batch.bucket_size(max(x[3].n, x[4].n)), []).append(x)
+        chunks = [(padded_items(g, P, config)[1], [x[3].radius for x in g]) for P, g in groups.items()]
+        P = "/".join(str(P) for P in sorted(groups))
+
+        def batched(chunks=chunks):
+            for padded, radii in chunks:
+                stage_batch(padded, radii, config, devices)
+
+        batched()  # compile
+        t_batch = []
+        for _ in range(repeats):
+            t = C.now()
+            batched()
+            t_batch.append(C.now() - t)
+        # The loop of match's own JAX stages on the same pairs (each at its own bucket, as match pads it).
+        singles = [pipeline.pad_pair(x[1].pairwise(x[3].base_idx), x[2].pairwise(x[4].base_idx)) for x in items]
+        loop_items = list(zip(items, singles, strict=True))[: min(B, 64)]
+
+        def jax_loop(loop_items=loop_items):
+            for x, pp in loop_items:
+                spec = pipeline.spectral(pp, None, config)
+                perm0 = pipeline.assign(spec.cost, pp, config)
+                pipeline.refine(pp, perm0, x[3].radius, config)
+
+        jax_loop()
+        t_loop = []
+        for _ in range(repeats):
+            t = C.now()
+            jax_loop()
+            t_loop.append((C.now() - t) / len(loop_items))
+        whole = [(x[1], x[2]) for x, _ in loop_items[:16]]
+        isojax.match(*whole[0], config)
+        t = C.now()
+        for a, b in whole:
+            isojax.match(a, b, config)
+        t_match = (C.now() - t) / len(whole)
+        tb = C.median(t_batch)
+        rate = B / tb
+        rows.append([f"{n_bases}", P, f"{B}", f"{rate:.0f}", f"{1 / C.median(t_loop):.0f}", f"{1 / t_match:.0f}",
+                     C.fmt_ratio(rate, 1 / C.median(t_loop)), C.fmt_ratio(rate, 1 / t_match)])
+        print("  " + " | ".join(rows[-1]), flush=True)
+    return rows
+
+
+_E2E = r"""
+import json, os, sys, time, resource
+t0 = time.perf_counter()
+import isojax
+args = json.loads(sys.argv[1])
+pairs = [(a, b) for a in args["paths"] for b in args["paths"] if a != b]
+if args["compile_cache"]:
+    import jax
+    jax.config.update("jax_compilation_cache_dir", args["compile_cache"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+t1 = time.perf_counter()
+res = isojax.match_many(pairs, isojax.MatchConfig(), cache_dir=args["cache"], workers=args["workers"],
+                        progress=False, errors="return")
+t2 = time.perf_counter()
+bad = sum(not isinstance(r, isojax.MatchResult) for r in res)
+tm = {}
+for r in res:
+    for k, v in r.timings.items():
+        tm[k] = tm.get(k, 0.0) + v
+with open("/proc/self/status") as f:
+    peak = int(next(ln for ln in f if ln.startswith("VmHWM")).split()[1])
+print("@@RESULT " + json.dumps(dict(import_s=t1 - t0, match_many_s=t2 - t1, pairs=len(res), failed=bad,
+                                    stages=tm, peak_mib=peak / 1024)))
+"""
+
+
+def e2e(cache: str, workers, compile_cache: str | None) -> dict:
+    env = dict(os.environ)
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    args = dict(paths=[str(p) for p in faust_paths()], cache=cache, workers=workers, compile_cache=compile_cache)
+    t = C.now()
+    p = subprocess.run([sys.executable, "-c", _E2E, json.dumps(args)], capture_output=True, text=True, env=env,
+                       cwd=str(C.REPO), timeout=1800)
+    wall = C.now() - t
+    line = [ln for ln in p.stdout.splitlines() if ln.startswith("@@RESULT ")]
+    if not line:
+        return {"error": (p.stderr.strip().splitlines() or ["no output"])[-1], "wall_s": wall}
+    out = json.loads(line[-1][len("@@RESULT "):])
+    out["wall_s"] = wall
+    return out
+
+
+def one_pair(repeats: int = 20) -> tuple[float, float]:
+    import isojax
+
+    a, b = (isojax.MeshGeodesics(isojax.load_mesh(str(p))) for p in faust_paths()[:2])
+    isojax.match(a, b)
+    isojax.match_many([(a, b)])
+    t_one, t_many = [], []
+    for _ in range(repeats):  # interleaved, so load changes hit both alike
+        t = C.now()
+        isojax.match(a, b)
+        t_one.append(C.now() - t)
+        t = C.now()
+        isojax.match_many([(a, b)])
+        t_many.append(C.now() - t)
+    return C.median(t_one), C.median(t_many)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, nargs="+", default=[50, 100, 200])
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 8, 64, 512])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--skip-e2e", action="store_true")
+    ap.add_argument("--skip-throughput", action="store_true")
+    a = ap.parse_args()
+    print(f"# {C.command_line()}\n# {C.machine_line()}\n")
+    if not a.skip_throughput:
+        print("## JAX stages only, warm (geodesics cached); pairs/s\n")
+        print("A batch's pairs are grouped by padded size (one stage_batch call per size, as match_many does).\n",
+              flush=True)
+        rows = []
+        for n in a.n:
+            rows += throughput(n, a.batches, a.repeats)
+        print()
+        print(C.markdown_table(["n bases", "padded", "batch", "match_many stages", "loop: match's stages",
+                                "loop: whole match", "vs stage loop", "vs match loop"], rows))
+        print()
+    t_one, t_many = one_pair()
+    print(f"## One pair, warm, cached shapes (tr_reg_000 -> tr_reg_001)\n\nmatch {t_one * 1e3:.1f} ms, "
+          f"match_many([pair]) {t_many * 1e3:.1f} ms: ratio {t_many / t_one:.2f}\n", flush=True)
+    if a.skip_e2e:
+        return
+    print("## End to end: FAUST 5k, all 380 ordered pairs of distinct shapes, fresh processes\n", flush=True)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, cache, workers, cc in [
+            ("empty geodesic cache, no compile cache", "g1", None, None),
+            ("empty geodesic cache, workers=2", "g2", 2, None),
+            ("from the geodesic cache", "g1", None, None),
+            ("from the geodesic cache, filling a compile cache", "g1", None, "cc"),
+            ("from both caches", "g1", None, "cc"),
+        ]:
+            r = e2e(os.path.join(tmp, cache), workers, None if cc is None else os.path.join(tmp, cc))
+            if "error" in r:
+                rows.append([label, "FAILED: " + r["error"][:80]] + [C.DASH] * 4)
+            else:
+                st = r["stages"]
+                rows.append([label, C.fmt_s(r["wall_s"]), C.fmt_s(r["import_s"]), C.fmt_s(r["match_many_s"]),
+                             C.fmt_s(st.get("shapes", 0.0)), C.fmt_s(st.get("compile", 0.0)),
+                             C.fmt_s(st.get("orientation", 0.0)), f"{r['pairs'] - r['failed']}/{r['pairs']}",
+                             C.fmt_mib(r["peak_mib"])])
+            print("  " + " | ".join(rows[-1]), flush=True)
+    print()
+    print(C.markdown_table(["run", "wall s", "import s", "match_many s", "shapes s", "compile s", "orientation s",
+                            "pairs", "peak MiB"], rows))
+
+
+if __name__ == "__main__":
+    main()
