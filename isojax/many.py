@@ -106,7 +106,7 @@ def iter_match_many(pairs, config: MatchConfig = MatchConfig(), *, ground_truth=
                 raise e
             bar.update()
             yield i, e
-        for i, res in _run_chunks(ready, book, config, truths, devices, int(batch_size), shared, errors):
+        for i, res in _run_chunks(ready, config, truths, devices, int(batch_size), shared, errors):
             bar.update()
             yield i, res
     finally:
@@ -386,7 +386,7 @@ def _padded_count(b: int, n_devices: int) -> int:
     return -(-p // n_devices) * n_devices
 
 
-def _run_chunks(ready, book: _Shapes, config: MatchConfig, truths, devices, batch_size: int, shared: dict,
+def _run_chunks(ready, config: MatchConfig, truths, devices, batch_size: int, shared: dict,
                 errors: str):
     import jax
 
@@ -399,10 +399,22 @@ def _run_chunks(ready, book: _Shapes, config: MatchConfig, truths, devices, batc
     for item in ready:
         i, geo_src, geo_tgt, b_src, b_tgt = item
         groups.setdefault(bucket_size(max(b_src.n, b_tgt.n)), []).append(item)
-    for P in sorted(groups):
-        items = groups[P]
-        for c in range(0, len(items), batch_size):
-            yield from _chunk(items[c:c + batch_size], P, book, config, truths, devices, stages, shared, errors)
+    plan = [(P, groups[P][c:c + batch_size]) for P in sorted(groups) for c in range(0, len(groups[P]), batch_size)]
+    # The JAX stages of the next chunk run in a helper thread while this thread does the NumPy post-processing of the
+    # last one: XLA releases the GIL, so both cores work. The helper touches no shape (only padded arrays).
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="isojax-stages") as helper:
+        pending = None
+        for P, items in plan:
+            tm = StageTimer()
+            with tm("base_geodesics"):
+                D, padded = padded_items(items, P, config)
+            staged = helper.submit(stage_batch, padded, [b_s.radius for _, _, _, b_s, _ in items], config, devices,
+                                   stages)
+            if pending is not None:
+                yield from _finish_chunk(*pending, config, truths, shared, errors)
+            pending = (items, D, staged, tm)
+        if pending is not None:
+            yield from _finish_chunk(*pending, config, truths, shared, errors)
 
 
 def stage_batch(padded: list, radii: list, config: MatchConfig, devices, stages=None) -> tuple:
@@ -490,11 +502,9 @@ def padded_items(items, P: int, config: MatchConfig):
     return D, padded
 
 
-def _chunk(items, P: int, book: _Shapes, config: MatchConfig, truths, devices, stages, shared: dict, errors: str):
-    tm = StageTimer()
-    with tm("base_geodesics"):
-        D, padded = padded_items(items, P, config)
-    spec, cands, st = stage_batch(padded, [b_s.radius for _, _, _, b_s, _ in items], config, devices, stages)
+def _finish_chunk(items, D, staged, tm: StageTimer, config: MatchConfig, truths, shared: dict, errors: str):
+    """`pipeline.finish` (and `pipeline.score`) of each pair of a chunk whose JAX stages are ``staged`` (a future)."""
+    spec, cands, st = staged.result()
     batch_share = {k: v / len(items) for part in (tm.totals(), st.totals()) for k, v in part.items() if k != "total"}
     for j, (i, g_s, g_t, b_s, b_t) in enumerate(items):
         own = StageTimer()
