@@ -402,6 +402,15 @@ def _run_chunks(ready, config: MatchConfig, truths, devices, batch_size: int, sh
     plan = [(P, groups[P][c:c + batch_size]) for P in sorted(groups) for c in range(0, len(groups[P]), batch_size)]
     # The JAX stages of the next chunk run in a helper thread while this thread does the NumPy post-processing of the
     # last one: XLA releases the GIL, so both cores work. The helper touches no shape (only padded arrays).
+    if len(plan) == 1:  # nothing to overlap
+        P, items = plan[0]
+        tm = StageTimer()
+        with tm("base_geodesics"):
+            D, padded = padded_items(items, P, config)
+        staged = concurrent.futures.Future()
+        staged.set_result(stage_batch(padded, [b_s.radius for _, _, _, b_s, _ in items], config, devices, stages))
+        yield from _finish_chunk(items, D, staged, tm, config, truths, shared, errors)
+        return
     with concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="isojax-stages") as helper:
         pending = None
         for P, items in plan:
