@@ -3,13 +3,13 @@
     shapes: each loaded once; its diameter, bases and Dijkstra rows computed once (in processes over shapes with
             ``workers=N``; from the disk cache `isojax.geocache` with ``cache_dir``)
     pairs:  grouped by padded size (the bucket `pad_pair` gives each pair, so a pair is padded exactly as `match`
-            pads it) and cut into chunks; per chunk ONE vmapped call each of spectral_stage, the Hungarian (optax,
+            pads it) and cut into chunks; per chunk ONE batched call each of spectral_stage, the Hungarian (optax,
             for ``assignment_solver="jax"``; scipy is looped) and refine_stage, the pair axis sharded over the
-            local devices
+            local devices; the next chunk's calls run while this one is post-processed
     then:   `pipeline.finish` (and `pipeline.score` for a ground truth) per pair: `match`'s own NumPy post-processing
 
-The kernels stay written for one pair; batching is `jax.vmap` outside them, and the results equal `match`'s pair by
-pair (tested).
+The kernels stay written for one pair; batching is `jax.vmap` outside them (a `jax.lax.map` inside one call on a
+CPU, see `_batched`), and the results equal `match`'s pair by pair (tested).
 """
 
 from __future__ import annotations
@@ -43,6 +43,8 @@ __all__ = ["match_many", "iter_match_many", "prepare_shape", "padded_items", "st
 DEFAULT_BATCH = 128
 # A progress bar is shown (progress=None) from this many pairs on.
 _BAR_FROM = 32
+# Tests set this to run the accelerators' vmapped form on a CPU.
+_VMAP_ON_CPU = False
 
 
 def match_many(pairs, config: MatchConfig = MatchConfig(), *, ground_truth=None, workers: int | None = None,
@@ -131,12 +133,14 @@ def _truths(ground_truth, n: int) -> list:
 def _spec(config: MatchConfig, role: str, radius: float | None = None) -> str:
     """What chooses a shape's bases (the cache's key for them): the sampling options of `pipeline.sample_source`
     (``role="source"``) or of `pipeline.sample_target` at ``radius``."""
-    d = dict(role=role, sampling=config.sampling, seed=config.seed, k=config.k)
-    d.update(radius=float(config.radius), n_bases=config.n_bases) if role == "source" else d.update(radius=radius)
+    d = dict(role=role, sampling=config.sampling, seed=config.seed, k=config.k, radius=radius)
+    if role == "source":
+        d.update(radius=float(config.radius), n_bases=config.n_bases)
     return json.dumps(d, sort_keys=True)
 
 
-def prepare_shape(geo: MeshGeodesics, jobs, config: MatchConfig, cache: GeodesicCache | None = None) -> ShapeState:
+def prepare_shape(geo: MeshGeodesics, jobs, config: MatchConfig, cache: GeodesicCache | None = None, *,
+                  with_rows: bool = False) -> ShapeState:
     """A shape's diameter, its bases for each job and the Dijkstra rows from them: from ``geo`` itself (its `memo`
     and row cache) where it has them, else from ``cache``, else computed (and written back to ``cache``).
 
@@ -145,10 +149,10 @@ def prepare_shape(geo: MeshGeodesics, jobs, config: MatchConfig, cache: Geodesic
       jobs: ``("source", None)`` and/or ``("target", radius)``: `pipeline.sample_source` / `sample_target` calls.
       config: the sampling options.
       cache: optional disk cache.
+      with_rows: also return the rows from every base in ``sources``/``rows`` (to ship them to another process).
 
     Returns:
-      the `ShapeState` of the jobs' bases (``sources``/``rows``: the rows from every base); a job whose sampling
-      failed has its `IsojaxError` in place of its `Bases`.
+      the `ShapeState` of the jobs' bases; a job whose sampling failed has its `IsojaxError` in place of its `Bases`.
     """
     specs = {_spec(config, role, radius): (role, radius) for role, radius in jobs}
 
@@ -174,9 +178,12 @@ def prepare_shape(geo: MeshGeodesics, jobs, config: MatchConfig, cache: Geodesic
     bases = {s: geo.memo[s] for s in specs}
     need = [b.base_idx for b in bases.values() if not isinstance(b, Exception)]
     need = np.unique(np.concatenate(need)) if need else np.zeros(0, np.int64)
-    changed |= not geo.has_rows(need)
-    state = ShapeState("" if stored is None else stored.key, geo.n_vertices, geo.diameter, need, geo.rows(need),
-                       bases)
+    if not geo.has_rows(need):
+        geo.rows(need)  # one scipy call for the missing rows, cached in geo
+        changed = True
+    state = ShapeState("" if stored is None else stored.key, geo.n_vertices, geo.diameter, bases=bases)
+    if with_rows or (stored is not None and changed):
+        state.sources, state.rows = need, geo.rows(need)
     if stored is not None and changed:
         stored.diameter = state.diameter
         stored.bases.update({s: b for s, b in bases.items() if not isinstance(b, Exception)})
@@ -191,7 +198,7 @@ def _shape_task(source, load_options: dict, jobs, config: MatchConfig, cache_dir
     try:
         mesh = load_mesh(source, **load_options)
         cache = None if cache_dir is None else GeodesicCache(cache_dir)
-        return mesh, prepare_shape(MeshGeodesics(mesh), jobs, config, cache)
+        return mesh, prepare_shape(MeshGeodesics(mesh), jobs, config, cache, with_rows=True)
     except IsojaxError as e:
         return None, e
 
@@ -320,44 +327,43 @@ def _batched(devices: tuple, k: int, n_candidates: int, chunk: int, sigma: float
              mode: str, moves: str, max_sweeps: int, max_neighbors: int, max_ties: int):
     """The three jitted, batched stages for one set of static options, sharded over ``devices`` when several.
 
-    The spectral stage and the Hungarian are vmapped over the pairs. The greedy is vmapped on an accelerator; on a
-    CPU its pairs are mapped one after the other inside the same call (`jax.lax.map`): vmap turns the greedy's
-    data-dependent branches into selects that compute both sides, and its loops run until the slowest pair of the
-    batch has converged, which on a CPU costs 2-3x per pair more than it saves. Either way each pair's result is the
-    single-pair kernel's. Each traces once per (bucket size, batch size, dtype, kappa or not): a second chunk of the
-    same shape compiles nothing.
+    On an accelerator each stage is vmapped over the pairs. On a CPU the pair axis is mapped one pair after the
+    other inside the same call (`jax.lax.map`): there vmap makes the greedy compute both sides of its data-dependent
+    branches and run until the slowest pair of the batch has converged, and the sign-flip search stream B times the
+    memory, which costs 2-5x per pair more than the batching saves (measured: benchmarks/bench_many.py). Either way
+    each pair's result is the single-pair kernel's. Each traces once per (bucket size, batch size, dtype, kappa or
+    not): a second chunk of the same shape compiles nothing.
     """
     import jax
 
     from .assignment import hungarian
     from .batch import refine_stage, spectral_stage
 
-    def spec_fn(D_src, D_tgt, mask_src, mask_tgt, kappa):
-        return jax.vmap(lambda a, b, c, d, e: spectral_stage(a, b, c, d, e, weights, sigma=sigma, k=k,
-                                                             n_candidates=n_candidates, chunk=chunk))(
-            D_src, D_tgt, mask_src, mask_tgt, kappa)
+    if devices[0].platform == "cpu" and not _VMAP_ON_CPU:
+        def over_pairs(f):
+            return lambda *args: jax.lax.map(lambda a: f(*a), args)
+    else:
+        over_pairs = jax.vmap
 
-    def hungarian_fn(cost, mask_src, mask_tgt):
-        return jax.vmap(jax.vmap(hungarian, in_axes=(0, None, None)))(cost, mask_src, mask_tgt)
+    def spectral_one(D_src, D_tgt, mask_src, mask_tgt, kappa):
+        return spectral_stage(D_src, D_tgt, mask_src, mask_tgt, kappa, weights, sigma=sigma, k=k,
+                              n_candidates=n_candidates, chunk=chunk)
 
-    def refine_one(args):
-        a, b, p, x, y, c = args
-        return refine_stage(a, b, p, x, y, neighbor_cutoff=c, tol=tol, mode=mode, moves=moves, max_sweeps=max_sweeps,
-                            max_neighbors=max_neighbors, max_ties=max_ties)
+    def hungarian_one(cost, mask_src, mask_tgt):
+        return jax.vmap(hungarian, in_axes=(0, None, None))(cost, mask_src, mask_tgt)
 
-    vmapped = devices[0].platform != "cpu"
+    def refine_one(D_src, D_tgt, perm0, mask_src, mask_tgt, cutoff):
+        return refine_stage(D_src, D_tgt, perm0, mask_src, mask_tgt, neighbor_cutoff=cutoff, tol=tol, mode=mode,
+                            moves=moves, max_sweeps=max_sweeps, max_neighbors=max_neighbors, max_ties=max_ties)
 
-    def refine_fn(D_src, D_tgt, perm0, mask_src, mask_tgt, cutoff):
-        args = (D_src, D_tgt, perm0, mask_src, mask_tgt, cutoff)
-        return jax.vmap(lambda *a: refine_one(a))(*args) if vmapped else jax.lax.map(refine_one, args)
-
+    spec_fn, hungarian_fn, refine_fn = over_pairs(spectral_one), over_pairs(hungarian_one), over_pairs(refine_one)
     if len(devices) > 1:
         from jax.sharding import Mesh, PartitionSpec
 
         mesh = Mesh(np.array(devices), ("pairs",))
 
         def shard(f):
-            # Every device runs the vmapped stage on its own slice of the pairs, with no communication. The kernels'
+            # Every device runs the batched stage on its own slice of the pairs, with no communication. The kernels'
             # loops start from constants (not varying over the devices), which the vma check would reject.
             return jax.shard_map(f, mesh=mesh, in_specs=PartitionSpec("pairs"), out_specs=PartitionSpec("pairs"),
                                  check_vma=False)

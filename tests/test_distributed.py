@@ -7,6 +7,7 @@ import json
 import pytest
 import trimesh
 
+from isojax.cli import main
 from isojax.demo import make_demo_pair
 from isojax.eval.evaluation import run_evaluation
 
@@ -34,6 +35,10 @@ def test_a_two_worker_local_cluster_writes_the_same_records(tmp_path):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as c, \
             distributed.Client(c) as client:
         run_evaluation(seq, tmp_path / "dask", config=cfg, cache_dir=tmp_path / "cache-dask", dask=client, **kw)
+        # The command line on the same cluster, by its address (as `isojax evaluate --dask ADDRESS`).
+        assert main(["evaluate", str(seq), "-o", str(tmp_path / "cli"), "--pairs", "all", "--radius", "0.15",
+                     "--quiet", "--dask", c.scheduler_address, "--cache", str(tmp_path / "cache-dask")]) == 0
     here, there = records(tmp_path / "here" / "pairs.jsonl"), records(tmp_path / "dask" / "pairs.jsonl")
     assert len(here) == 9 * 4 and here == there
+    assert records(tmp_path / "cli" / "pairs.jsonl") == here
     assert len(list((tmp_path / "cache-dask").glob("*.npz"))) == 6  # 3 shapes as sources, 3 shuffled targets

@@ -75,6 +75,21 @@ def test_batch_padding_and_neighbours_change_nothing(shapes, count_compiles):
     assert c.n == 0
 
 
+def test_the_vmapped_form_of_accelerators_equals_match(shapes, monkeypatch):
+    from isojax import many
+
+    monkeypatch.setattr(many, "_VMAP_ON_CPU", True)
+    many._batched.cache_clear()
+    config = isojax.MatchConfig(radius=0.12, assignment_solver="jax")
+    pairs = all_pairs(shapes)[:3]
+    try:
+        got = match_many(pairs, config)
+    finally:
+        many._batched.cache_clear()
+    for (a, b), r in zip(pairs, got, strict=True):
+        assert_same(r, isojax.match(a, b, config))
+
+
 def test_a_bad_shape_fails_only_its_pairs(shapes):
     config = isojax.MatchConfig(radius=0.12)
     tiny = isojax.load_mesh((np.eye(3), [[0, 1, 2]]), name="tiny")  # one triangle: too few bases
