@@ -38,8 +38,8 @@ from .sampling import Bases
 
 __all__ = ["match_many", "iter_match_many", "prepare_shape", "padded_items", "stage_batch", "DEFAULT_BATCH"]
 
-#: Pairs per vmapped call (at most). A chunk is padded to a power of two pairs (a multiple of the device count), so
-#: a handful of batch shapes is ever compiled.
+#: Pairs per chunk (at most); its batched calls have power-of-two sizes (see `stage_batch`), so a handful of batch
+#: shapes is ever compiled.
 DEFAULT_BATCH = 128
 # A progress bar is shown (progress=None) from this many pairs on.
 _BAR_FROM = 32
@@ -434,7 +434,12 @@ def _run_chunks(ready, config: MatchConfig, truths, devices, batch_size: int, sh
 
 def stage_batch(padded: list, radii: list, config: MatchConfig, devices, stages=None) -> tuple:
     """The JAX stages of one chunk of pairs padded to one size: spectral_stage, the Hungarian and refine_stage, one
-    vmapped call each (the scipy Hungarian is looped).
+    batched call each (the scipy Hungarian is looped).
+
+    On an accelerator the chunk is padded to a power of two pairs (copies of its last pair, discarded), run at once.
+    On a CPU, where the pairs of a call run one after the other, padding would cost its full share of time, so the
+    chunk is split instead into power-of-two sub-batches (44 = 32 + 8 + 4): a handful of batch sizes is compiled,
+    and no pair is computed twice. Both are multiples of the device count.
 
     Args:
       padded: `PaddedPair` of each pair (one size); radii: each pair's patch radius.
@@ -442,23 +447,40 @@ def stage_batch(padded: list, radii: list, config: MatchConfig, devices, stages=
 
     Returns:
       ``(spec, cands, timer)``: NumPy `SpectralOutput` and `Candidates` with a leading pair axis (the chunk's pairs,
-      then batch-padding copies), and the `StageTimer` of the three stages.
+      then any batch-padding copies), and the `StageTimer` of the three stages.
     """
-    n = len(padded)
-    if n == 1 and len(devices) == 1:
+    n, nd = len(padded), len(devices)
+    if n == 1 and nd == 1:
         return _stage_one(padded[0], radii[0], config, devices[0])
     stages = stages or _stages_for(config, devices)
-    spec_fn, hungarian_fn, refine_fn = stages
-    B = _padded_count(n, len(devices))
-    fill = list(range(n)) + [n - 1] * (B - n)  # batch padding: copies of the last pair, discarded
-
-    def stack(xs):
-        return np.stack([xs[j] for j in fill])
-
-    Ds, Dt = stack([p.D_src for p in padded]), stack([p.D_tgt for p in padded])
-    ms, mt = stack([p.mask_src for p in padded]), stack([p.mask_tgt for p in padded])
-    kappa = None if padded[0].kappa is None else stack([p.kappa for p in padded])
+    if devices[0].platform == "cpu" and not _VMAP_ON_CPU:
+        per = -(-n // nd)  # pairs per device, split into powers of two
+        sizes = [nd << b for b in range(per.bit_length() - 1, -1, -1) if per >> b & 1]
+    else:
+        sizes = [_padded_count(n, nd)]
+    fill = list(range(n)) + [n - 1] * (sum(sizes) - n)  # batch padding: copies of the last pair, discarded
     tm = StageTimer()
+    parts, start = [], 0
+    for size in sizes:
+        parts.append(_stage_sub([padded[j] for j in fill[start:start + size]],
+                                [radii[j] for j in fill[start:start + size]], config, devices, stages, tm))
+        start += size
+    spec, cands = (jax_concat([p[i] for p in parts]) for i in (0, 1))
+    return spec, cands, tm
+
+
+def jax_concat(outputs):
+    """NumPy NamedTuples of arrays concatenated along their leading (pair) axis."""
+    return type(outputs[0])(*(np.concatenate(x) for x in zip(*outputs, strict=True))) if len(outputs) > 1 \
+        else outputs[0]
+
+
+def _stage_sub(padded: list, radii: list, config: MatchConfig, devices, stages, tm: StageTimer) -> tuple:
+    """One batched call of each stage on ``padded`` (a multiple of the device count)."""
+    spec_fn, hungarian_fn, refine_fn = stages
+    Ds, Dt = np.stack([p.D_src for p in padded]), np.stack([p.D_tgt for p in padded])
+    ms, mt = np.stack([p.mask_src for p in padded]), np.stack([p.mask_tgt for p in padded])
+    kappa = None if padded[0].kappa is None else np.stack([p.kappa for p in padded])
     with tm("spectral"):  # Sec. 4
         spec = spec_fn(*_place(devices, (Ds, Dt, ms, mt, kappa)))
         jax_block(spec)
@@ -467,12 +489,12 @@ def stage_batch(padded: list, radii: list, config: MatchConfig, devices, stages=
             perm0 = np.asarray(hungarian_fn(spec.cost, *_place(devices, (ms, mt))))
         else:
             cost = np.asarray(spec.cost)
-            perm0 = np.stack([pipeline.assign(cost[j], padded[fill[j]].pair, config) for j in range(B)])
+            perm0 = np.stack([pipeline.assign(cost[j], p.pair, config) for j, p in enumerate(padded)])
     with tm("greedy"):  # Sec. 5.2
-        cutoffs = np.array([config.neighbor_cutoff(radii[j]) for j in fill], dtype=Ds.dtype)
+        cutoffs = np.array([config.neighbor_cutoff(r) for r in radii], dtype=Ds.dtype)
         cands = refine_fn(*_place(devices, (Ds, Dt, perm0, ms, mt, cutoffs)))
         cands = Candidates(*(np.asarray(x) for x in cands))
-    return SpectralOutput(*(np.asarray(x) for x in spec)), cands, tm
+    return SpectralOutput(*(np.asarray(x) for x in spec)), cands
 
 
 def _stage_one(p, radius: float, config: MatchConfig, device) -> tuple:

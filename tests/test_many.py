@@ -66,7 +66,7 @@ def test_batch_padding_and_neighbours_change_nothing(shapes, count_compiles):
     config = isojax.MatchConfig(radius=0.12)
     pairs = all_pairs(shapes)
     alone = match_many(pairs[1:2], config)[0]  # a batch of one
-    many = match_many(pairs, config, batch_size=3)  # chunks of 3 pairs padded to 4 with copies
+    many = match_many(pairs, config, batch_size=3)  # chunks of 3 pairs: sub-batches of 2 + 1 on a CPU
     assert_same(many[1], alone)
     np.testing.assert_array_equal(many[1].perm, match_many(pairs, config)[1].perm)
     # A second batch of the same bucket and batch size compiles nothing.
