@@ -38,11 +38,13 @@ from .sampling import Bases
 
 __all__ = ["match_many", "iter_match_many", "prepare_shape", "padded_items", "stage_batch", "DEFAULT_BATCH"]
 
-#: Pairs per chunk (at most); its batched calls have power-of-two sizes (see `stage_batch`), so a handful of batch
-#: shapes is ever compiled.
+#: Pairs per chunk (at most): the unit whose JAX stages run while the previous chunk is post-processed; its batched
+#: calls have a few fixed sizes (see `stage_batch`), so a handful of batch shapes is ever compiled.
 DEFAULT_BATCH = 128
 # A progress bar is shown (progress=None) from this many pairs on.
 _BAR_FROM = 32
+# Pairs (per device) of one batched call on a CPU; see `stage_batch`.
+_CPU_CALL = 8
 # Tests set this to run the accelerators' vmapped form on a CPU.
 _VMAP_ON_CPU = False
 
@@ -438,8 +440,8 @@ def stage_batch(padded: list, radii: list, config: MatchConfig, devices, stages=
 
     On an accelerator the chunk is padded to a power of two pairs (copies of its last pair, discarded), run at once.
     On a CPU, where the pairs of a call run one after the other, padding would cost its full share of time, so the
-    chunk is split instead into power-of-two sub-batches (44 = 32 + 8 + 4): a handful of batch sizes is compiled,
-    and no pair is computed twice. Both are multiples of the device count.
+    chunk is split instead into calls of 8 pairs and the rest in powers of two (44 = 5 x 8 + 4): four batch sizes
+    are ever compiled, and no pair is computed twice. Both are multiples of the device count.
 
     Args:
       padded: `PaddedPair` of each pair (one size); radii: each pair's patch radius.
@@ -454,8 +456,10 @@ def stage_batch(padded: list, radii: list, config: MatchConfig, devices, stages=
         return _stage_one(padded[0], radii[0], config, devices[0])
     stages = stages or _stages_for(config, devices)
     if devices[0].platform == "cpu" and not _VMAP_ON_CPU:
-        per = -(-n // nd)  # pairs per device, split into powers of two
-        sizes = [nd << b for b in range(per.bit_length() - 1, -1, -1) if per >> b & 1]
+        per = -(-n // nd)  # pairs per device: calls of _CPU_CALL, then the rest in powers of two
+        rest = per % _CPU_CALL
+        sizes = [nd * _CPU_CALL] * (per // _CPU_CALL) + [nd << b for b in range(rest.bit_length() - 1, -1, -1)
+                                                         if rest >> b & 1]
     else:
         sizes = [_padded_count(n, nd)]
     fill = list(range(n)) + [n - 1] * (sum(sizes) - n)  # batch padding: copies of the last pair, discarded
