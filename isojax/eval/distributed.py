@@ -96,13 +96,14 @@ def run_on_dask(client, chunks, config: MatchConfig, proto: dict, seed: int, pee
                               "use --workers N for a local cluster") from None
     try:
         cache_dir = str(cache_dir)
+        run = zlib.crc32(repr((config, sorted(proto.items()), seed, cache_dir)).encode())
         shape_futures = {}
         for chunk in chunks:
             for p in chunk:
                 for role, path in (("source", p.source), ("target", p.target)):
                     if (role, path) not in shape_futures:
-                        # The key names the shape, so a shape used by many chunks is one task.
-                        key = f"isojax-shape-{role}-{zlib.crc32(str(path).encode()):08x}-{path.stem}"
+                        # The key names the shape and the run's options, so a shape used by many chunks is one task.
+                        key = f"isojax-shape-{role}-{zlib.crc32(str(path).encode()):08x}-{run:08x}-{path.stem}"
                         shape_futures[role, path] = client.submit(_shape_task, role, path, config, proto, seed,
                                                                   cache_dir, key=key, pure=False)
         futures = []
