@@ -44,6 +44,8 @@ class MeshGeodesics:
       mesh: the mesh.
       graph: ``[nv, nv]`` symmetric csr matrix of edge lengths.
       workers: the number of worker processes.
+      memo: results of deterministic computations on this mesh, keyed by what they depend on (`isojax.match_many`
+        keeps the bases it samples here, so a shape in many batches is sampled once).
     """
 
     def __init__(self, mesh: Mesh | object, *, workers: int | None = None):
@@ -53,6 +55,7 @@ class MeshGeodesics:
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
         self._rows: dict[int, np.ndarray] = {}
         self._block: tuple[bytes, np.ndarray] | None = None  # the last batch returned by `rows`
+        self.memo: dict = {}
 
     @property
     def n_vertices(self) -> int:
@@ -207,6 +210,31 @@ class MeshGeodesics:
         lookup = np.full(self.n_vertices, -1, dtype=np.int64)
         lookup[sources[::-1]] = np.arange(len(sources))[::-1]  # first occurrence wins for repeated sources
         return lookup[src], dist / self.diameter
+
+    def has_rows(self, sources) -> bool:
+        """Whether the full rows of all ``sources`` are cached."""
+        return all(int(s) in self._rows for s in np.asarray(sources).reshape(-1).tolist())
+
+    def restore(self, diameter: float | None = None, sources=None, rows=None) -> None:
+        """Take a diameter and full rows computed elsewhere (a worker process, the disk cache `isojax.geocache`).
+
+        Args:
+          diameter: the `diameter` estimate, or None to leave it alone.
+          sources: ``[s]`` vertex indices; rows: ``[s, nv]`` their float64 Dijkstra rows, exactly what `rows` would
+            compute (the caller vouches for them). Rows already cached are kept.
+        """
+        if diameter is not None:
+            self.__dict__["diameter"] = float(diameter)
+        if sources is None:
+            return
+        rows = np.asarray(rows, dtype=np.float64)
+        sources = np.asarray(sources, dtype=np.int64).reshape(-1)
+        if rows.shape != (len(sources), self.n_vertices):
+            raise ValueError(f"{self.mesh.name}: {rows.shape} rows for {len(sources)} sources of {self.n_vertices} "
+                             "vertices")
+        rows.setflags(write=False)
+        for s, row in zip(sources.tolist(), rows, strict=True):
+            self._rows.setdefault(s, row)
 
     def clear(self) -> None:
         """Drop the cached rows (the diameter estimate is kept)."""

@@ -195,7 +195,7 @@ def test_run_peer_dispatches_and_checks_inputs():
     pytest.importorskip("ot")
     D = point_metric(12, 8)
     D_tgt, truth = permuted(D, 9)
-    assert set(peers.PEERS) == {"gw", "entropic-gw", "zoomout"}
+    assert set(peers.PEERS) == {"gw", "entropic-gw", "ott-gw", "zoomout"}
     np.testing.assert_array_equal(peers.run_peer("gw", D_src=D, D_tgt=D_tgt).perm, truth)
     res = peers.run_peer("entropic-gw", D_src=D, D_tgt=D_tgt, epsilon=0.02, mesh_src="ignored")
     assert res.info["epsilon"] == 0.02
