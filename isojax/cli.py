@@ -40,6 +40,7 @@ _CHOICES = {
     "greedy": typing.get_args(_config_module.Greedy),
     "moves": typing.get_args(_config_module.Moves),
     "flips": typing.get_args(_config_module.Flips),
+    "soft": typing.get_args(_config_module.Soft),
     "assignment_solver": typing.get_args(_config_module.AssignmentSolver),
 }
 _FLIP_NOTE = "the map reverses orientation: likely a left/right symmetric flip"
@@ -117,6 +118,7 @@ def _add_config_flags(p: argparse.ArgumentParser, fields: tuple[str, ...]) -> No
         "greedy": "greedy refinement: the paper's sequential traversal, batched proposals, or none",
         "moves": "greedy moves: the paper's pseudocode, or injective swaps",
         "flips": "sign pattern: the paper's lowest L, or the best orientation-keeping map of the 4 lowest",
+        "soft": "the soft-isometry solver: off, as the initial matching, or as a refiner after the greedy",
         "assignment_solver": "Hungarian solver for the initial matching (both give the same matching)",
     }
     for field, text in helps.items():

@@ -21,6 +21,7 @@ AssignmentSolver = Literal["scipy", "jax"]
 Greedy = Literal["sequential", "batched", "off"]
 Moves = Literal["paper", "swap"]
 Flips = Literal["paper", "orientation"]
+Soft = Literal["off", "initial", "refine"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +56,11 @@ class MatchConfig:
         ``flip_candidates`` lowest-L patterns are each taken through assignment and greedy, and the first (lowest L)
         whose map keeps the surface's orientation is kept: a left/right mirror flip reverses it.
       flip_candidates: how many sign patterns ``"orientation"`` tries.
+      soft: the differentiable soft-isometry solver (`isojax.soft`) in the pipeline: ``"off"`` (the paper),
+        ``"initial"`` (each candidate's initial map is `isojax.soft.soft_match` started from its spectral cost,
+        instead of the Hungarian; the greedy follows) or ``"refine"`` (after the greedy, each candidate's map is
+        refined by `isojax.soft.soft_refine` and polished by the greedy again; the better of the two maps by D_iso
+        is kept, so the refiner never makes a map worse).
       neighbor_factor: base neighbors eta(b) are the other bases within ``neighbor_factor * r`` (2: patches touch);
         see `neighbor_cutoff`.
       max_neighbors: at most this many nearest neighbors per base are kept (a static array size).
@@ -79,6 +85,7 @@ class MatchConfig:
     moves: Moves = "paper"
     flips: Flips = "paper"
     flip_candidates: int = 4
+    soft: Soft = "off"
     neighbor_factor: float = 2.0
     max_neighbors: int = 24
     max_ties: int = 8
@@ -103,6 +110,11 @@ class MatchConfig:
     def replace(self, **changes) -> MatchConfig:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
+
+    @property
+    def n_candidates(self) -> int:
+        """M, how many sign patterns are taken through assignment and greedy: 1 for the paper's flips."""
+        return 1 if self.flips == "paper" else min(self.flip_candidates, 2**self.k)
 
     def neighbor_cutoff(self, radius: float) -> float:
         """The base-neighbor radius for patch radius ``radius``: ``neighbor_factor * radius`` (normalised)."""
@@ -227,6 +239,7 @@ _RULES = {
     "moves": _choice(Moves),
     "flips": _choice(Flips),
     "flip_candidates": _int(1, why="how many sign patterns flips='orientation' tries (at most 2^k)"),
+    "soft": _choice(Soft),
     "neighbor_factor": _real(1.0, lo_open=True, why="bases are at least r apart, so a factor of 1 or less leaves "
                              "every base without neighbors (2: patches touch)"),
     "max_neighbors": _int(1, why="a static array size (default 24)"),

@@ -454,6 +454,14 @@ def stage_batch(padded: list, radii: list, config: MatchConfig, devices, stages=
     n, nd = len(padded), len(devices)
     if n == 1 and nd == 1:
         return _stage_one(padded[0], radii[0], config, devices[0])
+    if config.soft != "off":  # the soft solver runs inside match's own stage calls, pair by pair
+        parts = [_stage_one(p, r, config, devices[j % nd]) for j, (p, r) in enumerate(zip(padded, radii,
+                                                                                           strict=True))]
+        tm = StageTimer()
+        for part in parts:
+            for k, v in part[2].t.items():
+                tm.t[k] = tm.t.get(k, 0.0) + v
+        return jax_concat([p[0] for p in parts]), jax_concat([p[1] for p in parts]), tm
     stages = stages or _stages_for(config, devices)
     if devices[0].platform == "cpu" and not _VMAP_ON_CPU:
         per = -(-n // nd)  # pairs per device: calls of _CPU_CALL, then the rest in powers of two
@@ -527,8 +535,7 @@ class _Padded:
 
 
 def _stages_for(config: MatchConfig, devices: tuple):
-    n_candidates = 1 if config.flips == "paper" else min(config.flip_candidates, 2**config.k)
-    return _batched(tuple(devices), config.k, n_candidates, config.sign_chunk, float(config.sigma),
+    return _batched(tuple(devices), config.k, config.n_candidates, config.sign_chunk, float(config.sigma),
                     tuple(map(float, config.curvature_weights)), float(config.tol), config.greedy, config.moves,
                     config.max_sweeps, config.max_neighbors, config.max_ties)
 

@@ -154,14 +154,23 @@ def curvature_term(pair: PaddedPair, geo_src, geo_tgt, b_src, b_tgt, config: Mat
 
 def spectral(pair: PaddedPair, kappa, config: MatchConfig) -> SpectralOutput:
     """`spectral_stage` with ``config``'s options; M = 1 candidate for the paper's flips, ``flip_candidates`` else."""
-    n_candidates = 1 if config.flips == "paper" else min(config.flip_candidates, 2**config.k)
     return spectral_stage(pair.D_src, pair.D_tgt, pair.mask_src, pair.mask_tgt, kappa,
                           tuple(map(float, config.curvature_weights)), sigma=config.sigma, k=config.k,
-                          n_candidates=n_candidates, chunk=config.sign_chunk)
+                          n_candidates=config.n_candidates, chunk=config.sign_chunk)
 
 
 def assign(cost, pair: PaddedPair, config: MatchConfig) -> np.ndarray:
-    """Sec. 5.1: ``[M, P]`` int32 initial maps, one per candidate cost matrix ``[M, P, P]``."""
+    """Sec. 5.1: ``[M, P]`` int32 initial maps, one per candidate cost matrix ``[M, P, P]`` (with ``soft="initial"``:
+    the soft solver's rounded map started from each cost)."""
+    if config.soft == "initial":
+        import jax
+
+        from .soft import soft_match
+
+        def one(C):
+            return soft_match(pair.D_src, pair.D_tgt, pair.mask_src, pair.mask_tgt, C, init_kind="cost").perm
+
+        return np.asarray(jax.vmap(one)(cost))
     if config.assignment_solver == "scipy":
         cost = np.asarray(cost)
         return np.stack([linear_assignment(c, pair.mask_src, pair.mask_tgt) for c in cost]).astype(np.int32)
@@ -171,12 +180,36 @@ def assign(cost, pair: PaddedPair, config: MatchConfig) -> np.ndarray:
 
 
 def refine(pair: PaddedPair, perm_initial, radius: float, config: MatchConfig) -> Candidates:
-    """Sec. 5.2: `refine_stage` with ``config``'s options, from each candidate's initial map (NumPy out)."""
-    cands = refine_stage(pair.D_src, pair.D_tgt, perm_initial, pair.mask_src, pair.mask_tgt,
-                         neighbor_cutoff=config.neighbor_cutoff(radius), tol=config.tol, mode=config.greedy,
-                         moves=config.moves, max_sweeps=config.max_sweeps, max_neighbors=config.max_neighbors,
-                         max_ties=config.max_ties)
-    return Candidates(*(np.asarray(x) for x in cands))
+    """Sec. 5.2: `refine_stage` with ``config``'s options, from each candidate's initial map (NumPy out); with
+    ``soft="refine"``, then the soft solver and the greedy again (`_soft_refined`)."""
+    def greedy_from(perms):
+        out = refine_stage(pair.D_src, pair.D_tgt, perms, pair.mask_src, pair.mask_tgt,
+                           neighbor_cutoff=config.neighbor_cutoff(radius), tol=config.tol, mode=config.greedy,
+                           moves=config.moves, max_sweeps=config.max_sweeps, max_neighbors=config.max_neighbors,
+                           max_ties=config.max_ties)
+        return Candidates(*(np.asarray(x) for x in out))
+
+    cands = greedy_from(perm_initial)
+    return _soft_refined(pair, cands, greedy_from) if config.soft == "refine" else cands
+
+
+def _soft_refined(pair: PaddedPair, cands: Candidates, greedy_from) -> Candidates:
+    """Each candidate's map refined by the soft solver, then polished by the greedy; per candidate, the better of
+    that and the greedy's own map by D_iso (the initial map and its measures stay the Hungarian's)."""
+    import jax
+
+    from .soft import soft_refine
+
+    soft = np.asarray(jax.vmap(lambda p: soft_refine(pair.D_src, pair.D_tgt, p, pair.mask_src, pair.mask_tgt))(
+        cands.perm))
+    polished = greedy_from(soft)
+    better = polished.d_iso < cands.d_iso
+    pick = lambda a, b: np.where(better.reshape(-1, *[1] * (a.ndim - 1)), b, a)  # noqa: E731
+    return cands._replace(perm=pick(cands.perm, polished.perm), d_iso=pick(cands.d_iso, polished.d_iso),
+                          v_iso_max=pick(cands.v_iso_max, polished.v_iso_max),
+                          d_iso_trace=pick(cands.d_iso_trace, polished.d_iso_trace),
+                          n_sweeps=pick(cands.n_sweeps, polished.n_sweeps),
+                          converged=pick(cands.converged, polished.converged))
 
 
 def finish(geo_src, geo_tgt, b_src, b_tgt, D_src, D_tgt, spec: SpectralOutput, cands: Candidates,

@@ -150,3 +150,14 @@ def test_sharded_over_four_cpu_devices_equals_one_device():
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["n"] == 4 and all(res["same"])
+
+
+def test_match_many_runs_the_soft_solver_like_match(blob):
+    from isojax.eval.protocol import shuffle_and_move
+
+    moved = shuffle_and_move(blob, seed=8).mesh
+    cfg = isojax.MatchConfig(radius=0.2, soft="refine")
+    many = isojax.match_many([(blob, moved), (moved, blob)], cfg)
+    for (a, b), r in zip([(blob, moved), (moved, blob)], many, strict=True):
+        one = isojax.match(a, b, cfg)
+        np.testing.assert_array_equal(r.perm, one.perm)

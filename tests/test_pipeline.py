@@ -197,3 +197,20 @@ def test_fused_stages_under_vmap_equal_single_calls(demo):
         np.testing.assert_array_equal(np.asarray(out.perm[i]), np.asarray(single.perm))
         np.testing.assert_allclose(np.asarray(out.d_iso[i]), np.asarray(single.d_iso), rtol=1e-5)
         assert out.perm.shape == (2, 1, 48)  # pair axis, candidate axis, padded bases
+
+
+@pytest.mark.parametrize("soft", ["initial", "refine"])
+def test_the_soft_solver_in_the_pipeline(demo, soft):
+    from isojax.soft import soft_match
+
+    paper = isojax.match(demo[0], demo[1], isojax.MatchConfig(radius=0.15))
+    res = isojax.match(demo[0], demo[1], isojax.MatchConfig(radius=0.15, soft=soft))
+    assert res.d_iso <= res.d_iso_initial + 1e-6
+    if soft == "refine":  # the refiner keeps the better map: never worse than the paper's greedy
+        assert res.d_iso <= paper.d_iso + 1e-7
+        np.testing.assert_array_equal(res.perm_initial, paper.perm_initial)
+    else:  # the initial map is the soft solver's, started from the spectral cost
+        p = pad_pair(res.D_src, res.D_tgt)
+        cost = spectral_stage(*p[:4]).cost[0]
+        expected = np.asarray(soft_match(p.D_src, p.D_tgt, p.mask_src, p.mask_tgt, cost, init_kind="cost").perm)
+        np.testing.assert_array_equal(res.perm_initial, expected[: p.n])
