@@ -40,6 +40,7 @@ BAD = {
     "sign_chunk": [0, 8.0],
     "largest_component": ["no", "yes", 1, 0, None],
     "allow_nonmanifold": ["False", 1],
+    "soft": ["on", True, None, "Refine"],
 }
 
 
