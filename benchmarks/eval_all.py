@@ -27,7 +27,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results")
     ap.add_argument("--per-dataset", type=int, default=6, help="pairs per dataset (the first N, groups in turn)")
-    ap.add_argument("--peers", default="gw,entropic-gw,zoomout")
+    ap.add_argument("--peers", default="gw,entropic-gw,zoomout-orient")
     ap.add_argument("--protocols", nargs="+", default=["honest", "paper"])
     ap.add_argument("--datasets", nargs="+", default=DATASETS)
     ap.add_argument("--radius", type=float, default=0.1)
@@ -43,8 +43,10 @@ def main(argv=None) -> int:
         for ds in args.datasets:
             out = Path(args.out) / protocol / ds
             t = time.perf_counter()
-            rows += run_evaluation(DATA / ds, out, limit=args.per_dataset, protocol=protocol,
-                                   config=isojax.MatchConfig(radius=args.radius), seed=args.seed, peers=peers)
+            # Table 1's protocol reproduces the paper's method; the honest one runs the default method beside it.
+            config = (isojax.MatchConfig.paper if protocol == "paper" else isojax.MatchConfig)(radius=args.radius)
+            rows += run_evaluation(DATA / ds, out, limit=args.per_dataset, protocol=protocol, config=config,
+                                   seed=args.seed, peers=peers)
             print(f"{protocol} {ds}: {time.perf_counter() - t:.0f} s", file=sys.stderr, flush=True)
         top = Path(args.out) / protocol
         write_reports(rows, top, title=f"all datasets, protocol {protocol}, seed {args.seed}")

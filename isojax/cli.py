@@ -75,6 +75,9 @@ def _default(field: str) -> str:
 
 
 def _add_config_flags(p: argparse.ArgumentParser, fields: tuple[str, ...]) -> None:
+    p.add_argument("--preset", choices=("isojax", "paper"), default="isojax",
+                   help="isojax: hypotheses tracked coarse to fine, vertex refinement and a dense map (symmetric "
+                   "flips resolved); paper: exactly the paper's method, base vertices only (default: isojax)")
     """Flags for some `MatchConfig` fields; each has ``dest`` = the field and is absent from the namespace if unset."""
     S = argparse.SUPPRESS
     if "radius" in fields or "n_bases" in fields:
@@ -177,6 +180,10 @@ def build_parser() -> argparse.ArgumentParser:
         "'source_vertex target_vertex' pair per line, 0-based) or SRC.vts,TGT.vts (1-based, line i "
         "matches line i)",
     )
+    m.add_argument("--dense", action="store_true", help="add \"dense_map\" to OUT.json: the target vertex of every "
+                   "source vertex, both in the input files' vertex order (the default method)")
+    m.add_argument("--export", default=None, metavar="DIR", help="write DIR/source.ply and DIR/target.ply coloured "
+                   "through the dense map (MeshLab, Polyscope) and DIR/pair.png (the default method)")
     m.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")
     m.set_defaults(run=_cmd_match)
 
@@ -187,6 +194,8 @@ def build_parser() -> argparse.ArgumentParser:
         "before and after greedy.",
     )
     d.add_argument("-o", "--output", default=None, metavar="OUT.json", help="also write the result as JSON")
+    d.add_argument("--export", default=None, metavar="DIR", help="write the pair coloured through the dense map: "
+                   "DIR/source.ply, DIR/target.ply and DIR/pair.png")
     _add_config_flags(d, ("radius", "seed", "sampling", "greedy", "moves", "flips"))
     d.set_defaults(run=_cmd_demo)
 
@@ -207,7 +216,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="honest: target shuffled and moved, bases sampled independently (random rule); paper: "
                    "lowest-index sampling, no shuffle, as in the paper's Table 1 (default: honest)")
     e.add_argument("--peers", default="", metavar="LIST", help="comma-separated peer methods run on the same base "
-                   "distances: gw, entropic-gw, zoomout (needs pip install 'isojax[peers]')")
+                   "distances: gw, entropic-gw, ott-gw, zoomout, zoomout-orient (pyFM ZoomOut with its orientation "
+                   "term); needs pip install 'isojax[peers]'")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.add_argument("--resume", action="store_true", help="continue a stopped run in OUT_DIR: keep the pairs already "
                    "in its pairs.jsonl and run the others")
@@ -226,7 +236,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config_from(args: argparse.Namespace) -> MatchConfig:
-    return MatchConfig(**{f: getattr(args, f) for f in _DEFAULTS if hasattr(args, f)})
+    make = MatchConfig.paper if getattr(args, "preset", None) == "paper" else MatchConfig
+    return make(**{f: getattr(args, f) for f in _DEFAULTS if hasattr(args, f)})
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -277,12 +288,16 @@ def _cmd_match(args: argparse.Namespace) -> int:
             gt = parse_ground_truth(args.ground_truth, geo_src.mesh.n_input_vertices, geo_tgt.mesh.n_input_vertices)
         t_load = tm.t["load"]
         _enable_compile_cache()
+        _check_dense(args, config)
+        export = _export_paths(args)
         result = isojax.match(geo_src, geo_tgt, config, ground_truth=gt)
-        d = result.to_dict()
+        d = result.to_dict(dense=args.dense)
         # match() saw loaded meshes, so its "load" stage is ~0; add the loading done above.
         d["timings"]["load"] = d["timings"].get("load", 0.0) + t_load
         d["timings"]["total"] = d["timings"].get("total", 0.0) + t_load
         d = {"source": args.source, "target": args.target, **d}
+        if export is not None:
+            _export(result, geo_src.mesh, geo_tgt.mesh, export)
         out.write(d)
     if not args.quiet:
         n_src, n_tgt = geo_src.mesh.n_vertices, geo_tgt.mesh.n_vertices
@@ -290,7 +305,40 @@ def _cmd_match(args: argparse.Namespace) -> int:
         print(format_summary(d, header=header))
         if args.output is not None:
             print(f"wrote {args.output}")
+        if export is not None:
+            print(f"wrote {export}/source.ply, target.ply, pair.png")
     return 0
+
+
+def _check_dense(args, config: MatchConfig) -> None:
+    if (getattr(args, "dense", False) or getattr(args, "export", None) is not None) and config.method != "tracked":
+        flag = "--dense" if getattr(args, "dense", False) else "--export"
+        raise CliError(f"{flag} needs a dense map, which only the default method makes; leave out --preset paper")
+
+
+def _export_paths(args) -> Path | None:
+    """The --export folder, checked before any costly stage: each of its files can be written and is no input."""
+    if getattr(args, "export", None) is None:
+        return None
+    from isojax._files import check_output
+
+    folder = Path(args.export)
+    if folder.exists() and not folder.is_dir():
+        raise CliError(f"--export {args.export}: not a folder; pass a folder (it is created if missing)")
+    if not folder.exists():
+        if not folder.absolute().parent.is_dir():
+            raise CliError(f"--export {args.export}: its parent folder does not exist; create it or choose another "
+                           "folder")
+        return folder
+    for name in ("source.ply", "target.ply", "pair.png"):
+        check_output(folder / name)
+    return folder
+
+
+def _export(result, mesh_src, mesh_tgt, folder: Path) -> None:
+    from isojax.viz import export_pair
+
+    export_pair(result.dense_map, mesh_src, mesh_tgt, folder)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -303,9 +351,16 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         pair = make_demo_pair()
         t_make = time.perf_counter() - t0
         _enable_compile_cache()
+        _check_dense(args, config)
+        export = _export_paths(args)
         result = isojax.match(
             (pair.source_vertices, pair.faces), (pair.target_vertices, pair.faces), config, ground_truth="identity"
         )
+        if export is not None:
+            from isojax.mesh import load_mesh
+
+            _export(result, load_mesh((pair.source_vertices, pair.faces), name="demo source"),
+                    load_mesh((pair.target_vertices, pair.faces), name="demo target"), export)
         d = {
             "source": "demo (rest pose)",
             "target": "demo (walk pose)",
@@ -317,6 +372,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     print(format_summary(d))
     if args.output is not None:
         print(f"wrote {args.output}")
+    if export is not None:
+        print(f"wrote {export}/source.ply, target.ply, pair.png")
     return 0
 
 
@@ -369,6 +426,8 @@ def _pct(x) -> str:
 def format_summary(d: dict, header: str | None = None) -> str:
     """A few human-readable lines from a `MatchResult.to_dict` dictionary (what ``isojax match`` prints)."""
     lines = [header] if header else []
+    if d["config"].get("method") == "tracked":
+        return "\n".join(lines + _tracked_summary(d))
     n, m = d["n_source_bases"], d["n_target_bases"]
     lines.append(
         f"bases: {n} on the source, {m} on the target, patch radius r = {d['radius']:.4g} of the maximum "
@@ -417,6 +476,41 @@ def format_summary(d: dict, header: str | None = None) -> str:
     compiled = f", of which compiling {t['compile']:.2f} s" if t.get("compile", 0) >= 0.005 else ""
     lines.append(f"time: {total:.2f} s total{compiled}; " + ", ".join(f"{k} {v:.2f} s" for v, k in stages))
     return "\n".join(lines)
+
+
+def _tracked_summary(d: dict) -> list[str]:
+    c = d.get("choice") or {}
+    n_h, n_s = len(d["candidates"]), len(c.get("survivors", []))
+    lines = [f"bases: {d['n_source_bases']} on the source, each mapped to a target vertex; patch radius r = "
+             f"{d['radius']:.4g} of the maximum geodesic distance",
+             "distances below are in units of r = patch radius (0 = perfect; 1 = off by one patch radius)",
+             f"hypotheses: {n_h} candidate maps tracked from r to r/2, {n_s} kept after the orientation check; "
+             f"hypothesis {c.get('winner')} chosen at the dense level"
+             + (f" over {c['runner_up']} by a margin of {c['margin']:.3f}" if c.get("runner_up", -1) >= 0 else "")
+             + (" (ambiguous: below 0.05)" if c.get("runner_up", -1) >= 0 and c["margin"] < 0.05 else ""),
+             f"  D_iso   (mean isometric distortion, Eq. 1)  {_f(d['d_iso_initial'])} -> {_f(d['d_iso'])} (the "
+             "winner base to base at r -> its images at the refined vertices)",
+             f"  orientation: {_pct(d['orientation'])} of neighboring base triples keep their orientation",
+             "dense map: every source vertex has a target vertex (--dense writes it, --export colours it)"]
+    if d.get("orientation") is not None and math.isfinite(d["orientation"]) and d["orientation"] < 0.5:
+        lines.append(f"  note: {_FLIP_NOTE}")
+    if "d_ground" in d:
+        lines.append(f"ground truth ({d['ground_truth']}, {d.get('n_scored', '?')} bases scored): distance from each "
+                     "image to the true image, in units of r")
+        lines.append(f"  D_ground  (mean, Eq. 3)   {_f(d['d_ground'])}"
+                     + ("  (a whole-body confusion: above 2 r)" if d.get("confused") else ""))
+        lines.append(f"  v_ground* (worst, Eq. 4)  {_f(d['v_ground_max'])}")
+        lines.append(f"  floor of a base map       {_f(d['d_ground_floor'])}  (true image to its nearest target "
+                     "base; vertex-level images go below it)")
+        if "dense_mean" in d:
+            lines.append(f"  dense map: mean error {d['dense_mean']:.4f} sqrt(area), {_pct(d['dense_within_005'])} "
+                         "of vertices within 0.05 (Princeton protocol)")
+    t = d["timings"]
+    stages = sorted(((v, k) for k, v in t.items() if k not in ("total", "compile")), reverse=True)[:3]
+    total = t.get("total", sum(t.values()))
+    compiled = f", of which compiling {t['compile']:.2f} s" if t.get("compile", 0) >= 0.005 else ""
+    lines.append(f"time: {total:.2f} s total{compiled}; " + ", ".join(f"{k} {v:.2f} s" for v, k in stages))
+    return lines
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -589,6 +683,13 @@ _STAGE_LABELS = {
     "assignment": "initial matching (Hungarian)",
     "greedy": "greedy refinement",
     "orientation": "orientation check",
+    "hypotheses": "hypotheses at r and r/2 (spectral embedding, sign flips, Hungarian, greedy)",
+    "spectra": "Laplace-Beltrami spectra",
+    "vertex_refinement": "vertex-level refinement (Dijkstra)",
+    "dense": "dense map (trilateration, local ZoomOut)",
+    "choice": "choosing among the hypotheses",
+    "exact": "exact-isometry check",
+    "result": "the result",
     "ground_truth": "scoring against the ground truth",
 }
 

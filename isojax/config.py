@@ -1,6 +1,7 @@
-"""The one frozen options object of the pipeline, with the paper's defaults.
+"""The one frozen options object of the pipeline: the tracked method by default, the paper's as a preset.
 
-`MatchConfig` is read by every stage of `isojax.match`; the CLI builds one from its flags.
+`MatchConfig` is read by every stage of `isojax.match`; the CLI builds one from its flags. `MatchConfig.paper()` (CLI:
+``--preset paper``) is the paper's method exactly.
 """
 
 from __future__ import annotations
@@ -22,15 +23,33 @@ Greedy = Literal["sequential", "batched", "off"]
 Moves = Literal["paper", "swap"]
 Flips = Literal["paper", "orientation"]
 Soft = Literal["off", "initial", "refine"]
+Method = Literal["tracked", "paper"]
+
+#: Fields that only the paper's method reads; a tracked config refuses a non-default value for them.
+_PAPER_ONLY = {"flips": "paper", "flip_candidates": 4, "soft": "off", "assignment_cost": "l2",
+               "assignment_solver": "scipy"}
 
 
 @dataclasses.dataclass(frozen=True)
 class MatchConfig:
-    """Options of `isojax.match`. The defaults are the paper's method (Sec. 3-5, K = 6, r = 0.1, L2 cost, sequential
-    greedy), with the next base drawn at random among the unmarked vertices (seeded): the paper picks it
-    "arbitrarily"; ``sampling="lowest"`` is its reproducible reading that depends on the vertex order.
+    """Options of `isojax.match`.
+
+    The default ``method="tracked"`` (`isojax.tracked`) goes beyond the paper: the paper's stages produce
+    ``hypotheses`` candidate maps (the lowest-L sign patterns), tracked to a finer level, pruned by orientation, each
+    refined to vertices and extended to a dense map, and the choice among them is made there; every source vertex
+    gets an image (`MatchResult.dense_map`). `MatchConfig.paper()` (``method="paper"``) is the paper's method
+    exactly (Sec. 3-5, K = 6, r = 0.1, L2 cost, sequential greedy), with the next base drawn at random among the
+    unmarked vertices (seeded): the paper picks it "arbitrarily"; ``sampling="lowest"`` is its reproducible reading
+    that depends on the vertex order.
 
     Attributes:
+      method: ``"tracked"`` (the default) or ``"paper"``. ``flips``, ``flip_candidates``, ``soft``,
+        ``assignment_cost`` and ``assignment_solver`` are options of the paper's method only.
+      hypotheses: M, the candidate maps the tracked method builds at the coarse level (the lowest-L sign patterns;
+        min(M, 2^k) of them).
+      survivors: at most this many hypotheses reach the dense level and the final choice.
+      refine_rounds: rounds of vertex-level refinement of each survivor's fine matches (0: none), each with fresh
+        Dijkstra rows from the moved images.
       radius: patch radius r as a fraction of the shape's maximum geodesic distance (Sec. 3; the paper: about 0.1,
         giving about 50 bases on a human). Ignored when ``n_bases`` is set.
       n_bases: alternative to ``radius``: search the radius that gives about this many bases on the source; the
@@ -72,6 +91,10 @@ class MatchConfig:
       allow_nonmanifold: proceed (with a warning) on meshes with non-manifold edges.
     """
 
+    method: Method = "tracked"
+    hypotheses: int = 16
+    survivors: int = 4
+    refine_rounds: int = 2
     radius: float = 0.1
     n_bases: int | None = None
     sampling: Sampling = "random"
@@ -106,6 +129,12 @@ class MatchConfig:
         if self.flip_candidates > 2**self.k:
             raise ConfigError(f"flip_candidates={self.flip_candidates}: must be at most 2^k = {2**self.k} "
                               f"(k={self.k}); there are only 2^k sign patterns to try")
+        if self.method == "tracked":
+            for name, default in _PAPER_ONLY.items():
+                if getattr(self, name) != default:
+                    raise ConfigError(f"{name}={getattr(self, name)!r} is an option of the paper's method; use "
+                                      f"MatchConfig.paper({name}={getattr(self, name)!r}) (CLI: --preset paper), or "
+                                      "leave it out: the tracked method resolves flips by its own hypotheses")
 
     def replace(self, **changes) -> MatchConfig:
         """A copy with some fields changed (validated again)."""
@@ -123,7 +152,7 @@ class MatchConfig:
     @classmethod
     def paper(cls, **changes) -> MatchConfig:
         """The paper's method exactly (Sec. 3-5), with optional changes (e.g. ``radius=0.05``)."""
-        return cls(**changes)
+        return cls(**{"method": "paper", **changes})
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -222,6 +251,10 @@ def _weights(name, value):
 
 
 _RULES = {
+    "method": _choice(Method),
+    "hypotheses": _int(1, why="how many candidate maps the tracked method builds (default 16, at most 2^k)"),
+    "survivors": _int(1, why="how many hypotheses reach the dense level (default 4)"),
+    "refine_rounds": _int(0, 10, why="rounds of vertex-level refinement (default 2; 0: none)"),
     "radius": _real(0.0, 1.0, lo_open=True, hi_open=True,
                     why="a fraction of the maximum geodesic distance (the paper uses about 0.1)"),
     "n_bases": _int(3, optional=True, why="the number of bases to aim for (the paper uses about 50)"),

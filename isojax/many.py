@@ -401,6 +401,9 @@ def _run_chunks(ready, config: MatchConfig, truths, devices, batch_size: int, sh
     devices = tuple(jax.local_devices() if devices is None else devices)
     if not devices:
         raise ConfigError("devices= is empty; pass JAX devices (default: jax.local_devices())")
+    if config.method == "tracked":  # pair by pair (its dense stage has per-pair shapes), on the shared geodesics
+        yield from _run_tracked(ready, config, truths, devices, shared, errors)
+        return
     stages = _stages_for(config, devices)
     # Pairs grouped by the size `match` pads them to, in input order within a group.
     groups: dict[int, list] = {}
@@ -432,6 +435,28 @@ def _run_chunks(ready, config: MatchConfig, truths, devices, batch_size: int, sh
             pending = (items, D, staged, tm)
         if pending is not None:
             yield from _finish_chunk(*pending, config, truths, shared, errors)
+
+
+def _run_tracked(ready, config: MatchConfig, truths, devices, shared: dict, errors: str):
+    """The tracked method (`isojax.tracked`) of each pair, as `match` runs it, pairs spread over the devices in turn.
+    The shapes' geodesic rows, bases and Laplacian spectra are computed once per shape and shared."""
+    import jax
+
+    for j, (i, g_s, g_t, _, _) in enumerate(ready):
+        try:
+            with jax.default_device(devices[j % len(devices)]):
+                result = pipeline.match(g_s, g_t, config, ground_truth=truths[i])
+        except IsojaxError as e:
+            if errors == "raise":
+                raise
+            yield i, e
+            continue
+        t = dict(shared)
+        for k, v in result.timings.items():
+            if k != "total":
+                t[k] = t.get(k, 0.0) + v
+        t["total"] = sum(t.values())
+        yield i, dataclasses.replace(result, timings=t)
 
 
 def stage_batch(padded: list, radii: list, config: MatchConfig, devices, stages=None) -> tuple:

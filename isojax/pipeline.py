@@ -2,6 +2,10 @@
 
     mesh -> geodesics -> base vertices -> spectral embedding -> sign flips -> assignment -> greedy -> orientation
 
+With the default ``MatchConfig(method="tracked")`` the stages after the sampling are `isojax.tracked.track` (the
+paper's stages for many hypotheses, tracked coarse to fine, then a dense map); `MatchConfig.paper()` runs the
+paper's stages below.
+
 NumPy/SciPy (meshes, Dijkstra, sampling) meets JAX (the fused stages of `isojax.batch`) at one boundary, `pad_pair`.
 Scoring against a ground truth, when asked for, happens after the method, by the evaluation's one scorer.
 """
@@ -34,7 +38,7 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
     Args:
       source, target: a mesh file path, a ``trimesh.Trimesh``, ``(V, F)`` arrays, a `Mesh`, or a `MeshGeodesics`
         (whose cached Dijkstra rows are then reused).
-      config: `MatchConfig`; the defaults are the paper's method.
+      config: `MatchConfig`; the default is the tracked method with a dense map, `MatchConfig.paper()` the paper's.
       ground_truth: optional: ``"identity"``, a MAP.txt path, ``"SRC.vts,TGT.vts"``, a pair of .vts paths or a
         `VertexMap`, in the input files' vertex order. The result is then scored against it
         (`MatchResult.ground_truth`); the method itself never sees it.
@@ -53,6 +57,14 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
     with tm("sampling"):  # Sec. 3
         b_src, b_tgt = sample_pair(geo_src, geo_tgt, config) if bases is None else \
             given_bases(geo_src, geo_tgt, bases, config)
+    if config.method == "tracked":  # isojax.tracked: hypotheses coarse to fine, vertex refinement, dense map
+        from .tracked import score_tracked, track
+
+        result, state = track(geo_src, geo_tgt, b_src, b_tgt, config, tm)
+        if ground_truth is not None:
+            with tm("ground_truth"):
+                result = score_tracked(result, geo_src, geo_tgt, ground_truth, state)
+        return dataclasses.replace(result, timings=tm.totals())
     with tm("base_geodesics"):
         D_src, D_tgt = geo_src.pairwise(b_src.base_idx), geo_tgt.pairwise(b_tgt.base_idx)
     pair = pad_pair(D_src, D_tgt)  # the NumPy/JAX boundary

@@ -20,7 +20,8 @@ __all__ = ["MatchResult", "DISTANCE_KEYS", "in_units_of_r", "load_result"]
 
 #: Keys whose values are distances (normalised in Python, units of r in reports), with or without ``_initial``.
 DISTANCE_KEYS = frozenset({"d_iso", "v_iso_max", "d_iso_trace", "d_ground", "v_ground_max", "d_ground_floor",
-                           "d_ground_sym", "d_ground_symaware", "gt_extension_max"})
+                           "d_ground_sym", "d_ground_symaware", "gt_extension_max", "d_iso_coarse",
+                           "d_iso_fine"})
 
 _UNITS = "distances in units of the patch radius r; r is a fraction of the shape's maximum geodesic distance"
 
@@ -76,6 +77,14 @@ class MatchResult:
       timings: seconds per stage (``compile``: JIT compilation, counted apart from the stages).
       D_src, D_tgt: ``[n, n]``, ``[m, m]`` base distance matrices (float64); None for a result read from JSON.
       config: the `MatchConfig` used.
+      dense_map: ``[nv_src]`` target vertex of every source vertex, both in the input files' vertex order (-1 for a
+        vertex dropped with ``largest_component``); None for the paper's method, which maps bases only.
+      choice: the tracked method's choice among its hypotheses (`isojax.hypotheses.ChoiceReport.to_dict`: winner,
+        runner_up, margin, scores, terms, survivors); None for the paper's method.
+
+    With the tracked method (the default), ``base_idx_tgt[i]`` is the target vertex that source base i maps to and
+    ``perm`` is the identity; ``d_iso_initial`` is the winning hypothesis's D_iso at the coarse level (base to base)
+    and ``orientation_initial`` its orientation at the fine level; ``candidates`` lists every hypothesis.
     """
 
     base_idx_src: np.ndarray
@@ -101,6 +110,8 @@ class MatchResult:
     D_src: np.ndarray | None
     D_tgt: np.ndarray | None
     config: MatchConfig
+    dense_map: np.ndarray | None = None
+    choice: dict | None = None
 
     @property
     def matches(self) -> np.ndarray:
@@ -118,8 +129,9 @@ class MatchResult:
         """Target bases matched to two or more source bases (the paper's moves allow it; ``moves="swap"`` does not)."""
         return int((np.bincount(self.perm[self.perm >= 0], minlength=len(self.base_idx_tgt)) > 1).sum())
 
-    def to_dict(self) -> dict:
-        """The JSON report (what ``isojax match -o OUT.json`` writes), distances in units of r; see README.md."""
+    def to_dict(self, *, dense: bool = False) -> dict:
+        """The JSON report (what ``isojax match -o OUT.json`` writes), distances in units of r; see README.md.
+        ``dense=True`` (CLI: ``--dense``) adds ``dense_map`` (a list of ints; needs the tracked method)."""
         d = {
             "base_idx_src": self.base_idx_src,
             "base_idx_tgt": self.base_idx_tgt,
@@ -145,6 +157,8 @@ class MatchResult:
             "orientation": self.orientation,
             "candidates": self.candidates,
             "chosen": self.chosen,
+            **({} if self.choice is None else {"choice": self.choice}),
+            **({"dense_map": self.dense_map} if dense and self.dense_map is not None else {}),
             **(self.ground_truth or {}),
             "config": dataclasses.asdict(self.config),
             "timings": self.timings,
@@ -156,7 +170,8 @@ class MatchResult:
     def from_dict(cls, d: dict) -> MatchResult:
         """The inverse of `to_dict` (base distance matrices are not in the report: ``D_src``/``D_tgt`` are None)."""
         d = _scale(d, float(d["radius"]))
-        gt_keys = [k for k in d if k not in _REPORT_KEYS and k not in ("source", "target", "description")]
+        gt_keys = [k for k in d if k not in _REPORT_KEYS and k not in ("source", "target", "description", "choice",
+                                                                         "dense_map")]
         config = dict(d["config"])
         if "curvature_weights" in config:
             config["curvature_weights"] = tuple(config["curvature_weights"])
@@ -171,7 +186,8 @@ class MatchResult:
             orientation_initial=_nan(d["orientation_initial"]), orientation=_nan(d["orientation"]),
             candidates=d["candidates"], chosen=int(d["chosen"]),
             ground_truth={k: d[k] for k in gt_keys} or None, timings=d["timings"], D_src=None, D_tgt=None,
-            config=MatchConfig(**config))
+            config=MatchConfig(**config),
+            dense_map=None if d.get("dense_map") is None else arr(d["dense_map"], np.int64), choice=d.get("choice"))
 
 
 _REPORT_KEYS = frozenset({

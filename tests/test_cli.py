@@ -141,12 +141,18 @@ def expect_error(capsys, args, watch, *words) -> str:
 def check_result(d: dict) -> None:
     check_result_no_gt(d)
     assert REQUIRED_KEYS <= d.keys()
-    assert d["d_ground_floor"] <= d["d_ground"] + 1e-6
+    if d["config"]["method"] == "paper":  # a base-to-base map cannot beat the floor; the tracked method's vertices can
+        assert d["d_ground_floor"] <= d["d_ground"] + 1e-6
+    else:
+        assert 0 <= d["dense_mean"] and 0 <= d["dense_within_005"] <= 1
 
 
 def check_result_no_gt(d: dict) -> None:
     assert REQUIRED_KEYS - {"d_ground", "v_ground_max", "d_ground_floor"} <= d.keys()
-    assert d["d_iso"] <= d["d_iso_initial"] + 1e-6  # the greedy never increases D_iso
+    if d["config"]["method"] == "paper":
+        assert d["d_iso"] <= d["d_iso_initial"] + 1e-6  # the greedy never increases D_iso
+    else:
+        assert d["choice"]["winner"] == d["chosen"] and d["perm"] == list(range(len(d["base_idx_src"])))
     src, tgt = set(d["base_idx_src"]), set(d["base_idx_tgt"])
     assert d["matches"] and all(s in src and t in tgt for s, t in d["matches"])
     assert len({s for s, _ in d["matches"]}) == len(d["matches"])
@@ -176,10 +182,19 @@ def test_demo(tmp_path, capsys):
     assert d["ground_truth"] == "identity"
     assert "units of r = patch radius" in out
     assert f"{d['d_iso_initial']:.3f} -> {d['d_iso']:.3f}" in out
-    assert f"{d['d_ground_initial']:.3f} -> {d['d_ground']:.3f}" in out
-    assert f"{d['d_ground_floor']:.3f}" in out and "floor" in out and "v_iso*" in out and "v_ground*" in out
+    assert f"D_ground  (mean, Eq. 3)   {d['d_ground']:.3f}" in out and "d_ground_initial" not in d
+    assert f"{d['d_ground_floor']:.3f}" in out and "floor" in out and "v_ground*" in out
+    assert f"mean error {d['dense_mean']:.4f} sqrt(area)" in out and "hypotheses: 16 candidate maps" in out
     assert d["description"] in out
     assert "Traceback" not in err
+    # The paper's method, base to base.
+    code, out, err = run(capsys, "demo", "-o", out_path, "--preset", "paper")
+    d = assert_ok(code, out_path)
+    check_result(d)
+    assert d["config"]["method"] == "paper" and "choice" not in d
+    assert f"{d['d_iso_initial']:.3f} -> {d['d_iso']:.3f}" in out
+    assert f"{d['d_ground_initial']:.3f} -> {d['d_ground']:.3f}" in out
+    assert f"{d['d_ground_floor']:.3f}" in out and "floor" in out and "v_iso*" in out and "v_ground*" in out
 
 
 @pytest.mark.parametrize("src, tgt", [("src.off", "tgt.obj"), ("src.obj", "tgt.ply"), ("src.ply", "tgt.off")])
@@ -568,8 +583,8 @@ def test_progress_lines_for_slow_stages_and_none_with_quiet(files, tmp_path, cap
     lines = err.splitlines()
     assert lines and all(line.startswith("isojax: ") for line in lines), err
     done = [line for line in lines if ": done in " in line]
-    for label in ("loading and checking the meshes", "maximum geodesic distance", "spectral embedding",
-                  "greedy refinement"):
+    for label in ("loading and checking the meshes", "maximum geodesic distance", "hypotheses at r and r/2",
+                  "dense map"):
         assert any(label in line for line in done), err
     assert "Traceback" not in err
     code, out, err = run(capsys, *args, "-q")
@@ -669,8 +684,8 @@ def scenario(name, sig, stage, swallow=False, ignore=False, during_write=False):
     results[name] = dict(code=code, err=err, files=sorted(os.listdir(folder)))
 
 scenario("sigint_at_load", signal.SIGINT, "load")
-scenario("sigterm_at_greedy", signal.SIGTERM, "greedy")
-scenario("sighup_at_spectral", signal.SIGHUP, "spectral")
+scenario("sigterm_at_greedy", signal.SIGTERM, "hypotheses")
+scenario("sighup_at_spectral", signal.SIGHUP, "dense")
 scenario("sigterm_swallowed", signal.SIGTERM, "sampling", swallow=True)
 scenario("sigint_swallowed", signal.SIGINT, "base_geodesics", swallow=True)
 scenario("sigterm_during_write", signal.SIGTERM, None, during_write=True)

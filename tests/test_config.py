@@ -18,6 +18,10 @@ NAN, INF = float("nan"), float("inf")
 # field -> values that must be refused: wrong types (strings, floats for ints, bools for numbers), non-finite numbers,
 # values out of range.
 BAD = {
+    "method": ["Paper", None, 1, "tracked "],
+    "hypotheses": [0, 2.5, "16", True, None],
+    "survivors": [0, 1.0, None, -2],
+    "refine_rounds": [-1, 11, 1.5, "2"],
     "radius": ["0.1", None, True, [0.1], NAN, INF, 0.0, 1.0, -0.1, 1.5],
     "n_bases": [2, 0, -5, 40.0, "40", True],
     "sampling": ["poisson", None, 0, "RANDOM"],
@@ -50,11 +54,13 @@ def test_every_field_has_a_rule_and_a_negative_test():
     assert set(BAD) == names
 
 
-def test_defaults_are_the_papers_and_pass_their_own_checks():
+def test_the_default_is_the_tracked_method_and_the_preset_the_papers():
     c = MatchConfig()
-    assert (c.radius, c.k, c.sigma, c.assignment_cost, c.greedy, c.moves, c.flips) == \
-        (0.1, 6, 1.0, "l2", "sequential", "paper", "paper")
-    assert c == MatchConfig.paper()
+    assert c.method == "tracked" and (c.hypotheses, c.survivors, c.refine_rounds) == (16, 4, 2)
+    p = MatchConfig.paper()
+    assert (p.method, p.radius, p.k, p.sigma, p.assignment_cost, p.greedy, p.moves, p.flips) == \
+        ("paper", 0.1, 6, 1.0, "l2", "sequential", "paper", "paper")
+    assert p == c.replace(method="paper") and MatchConfig.paper(radius=0.05).radius == 0.05
 
 
 @pytest.mark.parametrize(("field", "value"), [(f, v) for f, vs in BAD.items() for v in vs],
@@ -75,9 +81,10 @@ def test_k_1_is_refused_with_a_message_about_k():
 
 
 def test_flip_candidates_at_most_2_to_the_k():
-    assert MatchConfig(k=2, flips="orientation").flip_candidates == 4  # the default fits every allowed k
+    assert MatchConfig.paper(k=2, flips="orientation").flip_candidates == 4  # the default fits every allowed k
     with pytest.raises(ConfigError, match=r"flip_candidates=5: must be at most 2\^k = 4 \(k=2\)"):
-        MatchConfig(k=2, flip_candidates=5)
+        MatchConfig.paper(k=2, flip_candidates=5)
+    assert MatchConfig(k=2).hypotheses == 16  # the tracked method builds min(16, 2^k) hypotheses
 
 
 def test_values_are_normalised_to_python_types():

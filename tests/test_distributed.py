@@ -30,14 +30,15 @@ def test_a_two_worker_local_cluster_writes_the_same_records(tmp_path):
     kw = dict(pairs_file="all", progress=None)
     from isojax import MatchConfig
 
-    cfg = MatchConfig(radius=0.15)
+    cfg = MatchConfig.paper(radius=0.15)
     run_evaluation(seq, tmp_path / "here", config=cfg, cache_dir=tmp_path / "cache-here", **kw)
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as c, \
             distributed.Client(c) as client:
         run_evaluation(seq, tmp_path / "dask", config=cfg, cache_dir=tmp_path / "cache-dask", dask=client, **kw)
         # The command line on the same cluster, by its address (as `isojax evaluate --dask ADDRESS`).
         assert main(["evaluate", str(seq), "-o", str(tmp_path / "cli"), "--pairs", "all", "--radius", "0.15",
-                     "--quiet", "--dask", c.scheduler_address, "--cache", str(tmp_path / "cache-dask")]) == 0
+                     "--preset", "paper", "--quiet", "--dask", c.scheduler_address,
+                     "--cache", str(tmp_path / "cache-dask")]) == 0
     here, there = records(tmp_path / "here" / "pairs.jsonl"), records(tmp_path / "dask" / "pairs.jsonl")
     assert len(here) == 9 * 4 and here == there
     assert records(tmp_path / "cli" / "pairs.jsonl") == here

@@ -150,12 +150,18 @@ def test_evaluate_cli_writes_every_file(tmp_path):
     for f in ("pairs.jsonl", "summary.md", "princeton.csv", "princeton.png"):
         assert (out / f).is_file() and (out / f).stat().st_size > 0, f
     rows = [json.loads(line) for line in (out / "pairs.jsonl").read_text().splitlines()]
-    assert {r["method"] for r in rows} >= {"isojax L2", "isojax L2+kappa", "ground-truth map"}
+    assert {r["method"] for r in rows} == {"isojax", "paper L2", "paper L2+kappa", "paper L2 +orientation",
+                                           "ground-truth map"}
     assert len({r["pair"] for r in rows}) == 2
     for r in rows:
-        assert r["d_ground_floor"] <= r["d_ground"] + 1e-9
-        if r["method"].startswith("isojax"):
+        if r["method"] == "isojax":  # target vertices, not bases: below the floor of a base map, and dense
+            assert r["d_ground"] < r["d_ground_floor"] and 0 < r["dense_mean"] < 0.05
+            assert len(r["dense_errors"]) == 1000 and r["dense_within_005"] > 0.5
+        else:
+            assert r["d_ground_floor"] <= r["d_ground"] + 1e-9
+        if r["method"].startswith("paper"):
             assert r["d_iso"] <= r["d_iso_initial"] + 1e-6
+    assert '"isojax dense"' in (out / "princeton.csv").read_text().splitlines()[0]
     curve = np.loadtxt(out / "princeton.csv", delimiter=",", skiprows=1)
     assert np.all(np.diff(curve[:, 1:], axis=0) >= 0)
     assert "| dataset | method |" in (out / "summary.md").read_text()
@@ -202,7 +208,8 @@ def test_evaluate_skips_only_the_bad_meshes_pairs(tmp_path, capsys):
     V[5] = np.nan  # readable, same faces (same group), but not a valid mesh
     _write_off(seq / "nan.off", V, trimesh.load(paths[0], process=False).faces)
     out = tmp_path / "report"
-    code = main(["evaluate", str(seq), "-o", str(out), "--pairs", "all", "--radius", "0.15", "--no-cache"])
+    code = main(["evaluate", str(seq), "-o", str(out), "--pairs", "all", "--radius", "0.15", "--preset", "paper",
+                 "--no-cache"])
     captured = capsys.readouterr()
     assert code == 0 and "Traceback" not in captured.err
     skipped = [line for line in captured.err.splitlines() if line.startswith("isojax: skipped")]
@@ -251,13 +258,14 @@ def test_a_signal_keeps_the_finished_pairs_and_resume_continues(tmp_path, monkey
     seen: list = []
     seen_file = _interrupt_after_first_chunk(monkeypatch, signum, seen)
     seen_file.append(out / "pairs.jsonl")
-    args = ["evaluate", str(seq), "-o", str(out), "--pairs", "all", "--radius", "0.15", "--no-cache", "--quiet"]
+    args = ["evaluate", str(seq), "-o", str(out), "--pairs", "all", "--radius", "0.15", "--preset", "paper",
+            "--no-cache", "--quiet"]
     if signame == "SIGINT":  # through the command line: exit status 128 + 2
         assert main(args) == 130
         assert "--resume" in capsys.readouterr().err
     else:
         with pytest.raises(Interrupted) as e:
-            run_evaluation(seq, out, pairs_file="all", config=isojax.MatchConfig(radius=0.15), progress=None)
+            run_evaluation(seq, out, pairs_file="all", config=isojax.MatchConfig.paper(radius=0.15), progress=None)
         assert e.value.signum == signum
     assert signal_module.getsignal(signum) is not None  # the handler was put back
     first = [json.loads(line) for line in (out / "pairs.jsonl").read_text().splitlines()]
@@ -275,7 +283,7 @@ def test_a_signal_keeps_the_finished_pairs_and_resume_continues(tmp_path, monkey
 def test_resume_refuses_another_runs_records(tmp_path, capsys):
     seq, out = tmp_path / "poses", tmp_path / "report"
     _poses(seq, 2)
-    assert main(["evaluate", str(seq), "-o", str(out), "--radius", "0.15", "--no-cache", "--quiet"]) == 0
-    assert main(["evaluate", str(seq), "-o", str(out), "--radius", "0.15", "--no-cache", "--quiet", "--seed", "3",
-                 "--resume"]) == 2
+    run = ["evaluate", str(seq), "-o", str(out), "--radius", "0.15", "--preset", "paper", "--no-cache", "--quiet"]
+    assert main(run) == 0
+    assert main(run + ["--seed", "3", "--resume"]) == 2
     assert "written by another run" in capsys.readouterr().err

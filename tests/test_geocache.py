@@ -9,7 +9,7 @@ import isojax
 from isojax.geocache import CacheWarning, GeodesicCache, mesh_key
 from isojax.many import prepare_shape
 
-CONFIG = isojax.MatchConfig(radius=0.2)
+CONFIG = isojax.MatchConfig.paper(radius=0.2)
 JOBS = [("source", None), ("target", 0.2)]
 
 

@@ -48,9 +48,9 @@ def assert_same(got, want):
 
 
 @pytest.mark.parametrize("config", [
-    isojax.MatchConfig(radius=0.12),
-    isojax.MatchConfig(radius=0.12, flips="orientation", assignment_solver="jax"),
-    isojax.MatchConfig(n_bases=30, assignment_cost="l2+curvature", greedy="batched", moves="swap"),
+    isojax.MatchConfig.paper(radius=0.12),
+    isojax.MatchConfig.paper(radius=0.12, flips="orientation", assignment_solver="jax"),
+    isojax.MatchConfig.paper(n_bases=30, assignment_cost="l2+curvature", greedy="batched", moves="swap"),
 ], ids=["paper", "orientation+jax-hungarian", "n_bases+curvature+batched+swap"])
 def test_match_many_equals_match_pair_by_pair(shapes, config):
     pairs = all_pairs(shapes)  # 9 pairs, self-pairs included, one chunk padded to 16 pairs
@@ -63,7 +63,7 @@ def test_match_many_equals_match_pair_by_pair(shapes, config):
 
 
 def test_batch_padding_and_neighbours_change_nothing(shapes, count_compiles):
-    config = isojax.MatchConfig(radius=0.12)
+    config = isojax.MatchConfig.paper(radius=0.12)
     pairs = all_pairs(shapes)
     alone = match_many(pairs[1:2], config)[0]  # a batch of one
     many = match_many(pairs, config, batch_size=3)  # chunks of 3 pairs: sub-batches of 2 + 1 on a CPU
@@ -80,7 +80,7 @@ def test_the_vmapped_form_of_accelerators_equals_match(shapes, monkeypatch):
 
     monkeypatch.setattr(many, "_VMAP_ON_CPU", True)
     many._batched.cache_clear()
-    config = isojax.MatchConfig(radius=0.12, assignment_solver="jax")
+    config = isojax.MatchConfig.paper(radius=0.12, assignment_solver="jax")
     pairs = all_pairs(shapes)[:3]
     try:
         got = match_many(pairs, config)
@@ -91,7 +91,7 @@ def test_the_vmapped_form_of_accelerators_equals_match(shapes, monkeypatch):
 
 
 def test_a_bad_shape_fails_only_its_pairs(shapes):
-    config = isojax.MatchConfig(radius=0.12)
+    config = isojax.MatchConfig.paper(radius=0.12)
     tiny = isojax.load_mesh((np.eye(3), [[0, 1, 2]]), name="tiny")  # one triangle: too few bases
     pairs = [(shapes[0], shapes[1]), (tiny, shapes[1]), (shapes[1], tiny)]
     out = match_many(pairs, config, errors="return")
@@ -105,7 +105,7 @@ def test_a_bad_shape_fails_only_its_pairs(shapes):
 
 
 def test_processes_over_shapes_and_the_disk_cache(shapes, tmp_path, monkeypatch):
-    config = isojax.MatchConfig(radius=0.12)
+    config = isojax.MatchConfig.paper(radius=0.12)
     files = []
     for i, m in enumerate(shapes):
         files.append(tmp_path / f"s{i}.off")
@@ -135,7 +135,7 @@ _SHARDED = textwrap.dedent("""
     p = make_demo_pair(resolution=40)
     a = isojax.load_mesh((p.source_vertices, p.faces)); b = isojax.load_mesh((p.target_vertices, p.faces))
     pairs = [(a, b), (b, a), (a, a), (b, b), (a, b)]
-    cfg = isojax.MatchConfig(radius=0.12, assignment_solver="jax")
+    cfg = isojax.MatchConfig.paper(radius=0.12, assignment_solver="jax")
     one = isojax.match_many(pairs, cfg, devices=jax.devices()[:1])
     four = isojax.match_many(pairs, cfg, devices=jax.devices())
     print(json.dumps(dict(n=len(jax.devices()), same=[bool(np.array_equal(x.perm, y.perm) and
@@ -156,7 +156,7 @@ def test_match_many_runs_the_soft_solver_like_match(blob):
     from isojax.eval.protocol import shuffle_and_move
 
     moved = shuffle_and_move(blob, seed=8).mesh
-    cfg = isojax.MatchConfig(radius=0.2, soft="refine")
+    cfg = isojax.MatchConfig.paper(radius=0.2, soft="refine")
     many = isojax.match_many([(blob, moved), (moved, blob)], cfg)
     for (a, b), r in zip([(blob, moved), (moved, blob)], many, strict=True):
         one = isojax.match(a, b, cfg)

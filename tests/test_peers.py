@@ -151,6 +151,9 @@ def test_zoomout_maps_source_to_target_on_a_shuffled_copy(shuffled_self, kw):
     assert np.mean(res.perm == truth) >= 0.9
     assert res.perm.dtype == np.int64 and np.all((res.perm >= 0) & (res.perm < len(base_idx_tgt)))
     assert res.info["n_distinct"] == len(np.unique(res.perm))
+    # The map read at every vertex: the images are its entries at the bases, and it is the shuffle almost everywhere.
+    np.testing.assert_array_equal(res.info["dense"][base_idx_src], res.info["images"])
+    assert np.mean(res.info["dense"] == inv) >= 0.9
 
 
 @pytest.mark.slow
@@ -195,7 +198,7 @@ def test_run_peer_dispatches_and_checks_inputs():
     pytest.importorskip("ot")
     D = point_metric(12, 8)
     D_tgt, truth = permuted(D, 9)
-    assert set(peers.PEERS) == {"gw", "entropic-gw", "ott-gw", "zoomout"}
+    assert set(peers.PEERS) == {"gw", "entropic-gw", "ott-gw", "zoomout", "zoomout-orient"}
     np.testing.assert_array_equal(peers.run_peer("gw", D_src=D, D_tgt=D_tgt).perm, truth)
     res = peers.run_peer("entropic-gw", D_src=D, D_tgt=D_tgt, epsilon=0.02, mesh_src="ignored")
     assert res.info["epsilon"] == 0.02

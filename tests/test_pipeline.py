@@ -25,6 +25,9 @@ def demo():
         isojax.load_mesh((p.target_vertices, p.faces), name="demo-walk")
 
 
+PAPER = isojax.MatchConfig.paper()
+
+
 def self_match(mesh, radius, seed=0):
     """Match ``mesh`` to its shuffled, rigidly moved copy, with the copy's bases at the images of the source's."""
     moved = shuffle_and_move(mesh, seed=seed)
@@ -33,7 +36,7 @@ def self_match(mesh, radius, seed=0):
     inv = inverse_permutation(moved.order)
     rng = np.random.default_rng(seed)
     tgt_bases = inv[src_bases][rng.permutation(len(src_bases))]  # target bases listed in another order too
-    res = isojax.match(mesh, moved.mesh, isojax.MatchConfig(radius=radius), bases=(src_bases, tgt_bases))
+    res = isojax.match(mesh, moved.mesh, isojax.MatchConfig.paper(radius=radius), bases=(src_bases, tgt_bases))
     truth = {int(t): j for j, t in enumerate(tgt_bases)}
     expected = np.array([truth[int(inv[v])] for v in src_bases])
     return res, expected
@@ -60,20 +63,20 @@ def test_real_mesh_matched_to_its_shuffled_moved_copy(data_dir, path):
 
 
 def test_match_is_deterministic_and_independent_of_vertex_order_given_the_bases(demo):
-    a = isojax.match(demo[0], demo[1], ground_truth="identity")
-    b = isojax.match(demo[0], demo[1], ground_truth="identity")
+    a = isojax.match(demo[0], demo[1], PAPER, ground_truth="identity")
+    b = isojax.match(demo[0], demo[1], PAPER, ground_truth="identity")
     np.testing.assert_array_equal(a.perm, b.perm)
     assert a.d_iso == b.d_iso and a.ground_truth == b.ground_truth
     # The same bases on a shuffled, moved target give the same map, vertex for vertex.
     moved = shuffle_and_move(demo[1], seed=5)
     inv = inverse_permutation(moved.order)
-    c = isojax.match(demo[0], moved.mesh, bases=(a.base_idx_src, inv[a.base_idx_tgt]))
+    c = isojax.match(demo[0], moved.mesh, PAPER, bases=(a.base_idx_src, inv[a.base_idx_tgt]))
     np.testing.assert_array_equal(c.perm, a.perm)
     assert c.d_iso == pytest.approx(a.d_iso, rel=1e-5)
 
 
 def test_result_bookkeeping(demo):
-    res = isojax.match(demo[0], demo[1], isojax.MatchConfig(radius=0.12), ground_truth="identity")
+    res = isojax.match(demo[0], demo[1], isojax.MatchConfig.paper(radius=0.12), ground_truth="identity")
     m = res.matches
     assert m.shape[1] == 2 and len(m) == np.sum(res.perm >= 0)
     np.testing.assert_array_equal(m[:, 0], res.base_idx_src[res.perm >= 0])
@@ -97,7 +100,7 @@ def test_result_bookkeeping(demo):
 
 
 def test_a_report_reads_back_into_the_same_result(tmp_path, demo):
-    res = isojax.match(demo[0], demo[1], isojax.MatchConfig(flips="orientation"), ground_truth="identity")
+    res = isojax.match(demo[0], demo[1], isojax.MatchConfig.paper(flips="orientation"), ground_truth="identity")
     path = tmp_path / "out.json"
     from isojax._files import json_text
 
@@ -131,11 +134,11 @@ def test_match_starts_no_process(demo):
 
 
 def test_every_option_runs(demo):
-    base = isojax.match(demo[0], demo[1])
-    for cfg in (isojax.MatchConfig(greedy="batched"), isojax.MatchConfig(moves="swap"),
-                isojax.MatchConfig(greedy="off"), isojax.MatchConfig(assignment_cost="l2+curvature"),
-                isojax.MatchConfig(assignment_solver="jax"), isojax.MatchConfig(flips="orientation"),
-                isojax.MatchConfig(sampling="fps"), isojax.MatchConfig(n_bases=30)):
+    base = isojax.match(demo[0], demo[1], PAPER)
+    for cfg in (isojax.MatchConfig.paper(greedy="batched"), isojax.MatchConfig.paper(moves="swap"),
+                isojax.MatchConfig.paper(greedy="off"), isojax.MatchConfig.paper(assignment_cost="l2+curvature"),
+                isojax.MatchConfig.paper(assignment_solver="jax"), isojax.MatchConfig.paper(flips="orientation"),
+                isojax.MatchConfig.paper(sampling="fps"), isojax.MatchConfig.paper(n_bases=30)):
         r = isojax.match(demo[0], demo[1], cfg)
         assert r.d_iso <= r.d_iso_initial + 1e-6, cfg
         if cfg.moves == "swap":
@@ -203,8 +206,8 @@ def test_fused_stages_under_vmap_equal_single_calls(demo):
 def test_the_soft_solver_in_the_pipeline(demo, soft):
     from isojax.soft import soft_match
 
-    paper = isojax.match(demo[0], demo[1], isojax.MatchConfig(radius=0.15))
-    res = isojax.match(demo[0], demo[1], isojax.MatchConfig(radius=0.15, soft=soft))
+    paper = isojax.match(demo[0], demo[1], isojax.MatchConfig.paper(radius=0.15))
+    res = isojax.match(demo[0], demo[1], isojax.MatchConfig.paper(radius=0.15, soft=soft))
     assert res.d_iso <= res.d_iso_initial + 1e-6
     if soft == "refine":  # the refiner keeps the better map: never worse than the paper's greedy
         assert res.d_iso <= paper.d_iso + 1e-7

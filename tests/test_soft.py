@@ -233,7 +233,7 @@ def test_polish_never_loses_to_the_rounding_and_traces_have_fixed_length(sphere_
 
 
 def test_spectral_cost_gives_the_pipelines_initial_map(geo_blob):
-    result = isojax.match(geo_blob, geo_blob, isojax.MatchConfig(radius=0.15, seed=3))
+    result = isojax.match(geo_blob, geo_blob, isojax.MatchConfig.paper(radius=0.15, seed=3))
     C = spectral_cost(jnp.asarray(result.D_src, jnp.float32), jnp.asarray(result.D_tgt, jnp.float32))
     np.testing.assert_array_equal(linear_assignment(np.asarray(C)), result.perm_initial)
 

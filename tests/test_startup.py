@@ -22,7 +22,7 @@ def test_import_and_help_do_not_load_jax():
                "from isojax.cli import main\n"
                "try:\n    main(['--help'])\nexcept SystemExit:\n    pass\n"
                "assert 'jax' not in sys.modules, 'isojax --help loaded jax'\n"
-               "isojax.MatchConfig(radius=0.2)\n"
+               "isojax.MatchConfig.paper(radius=0.2)\n"
                "assert 'jax' not in sys.modules, 'MatchConfig loaded jax'\n"
                "print('ok')")
     assert p.returncode == 0 and p.stdout.strip().endswith("ok"), p.stderr

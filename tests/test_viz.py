@@ -60,6 +60,6 @@ def test_export_pair_writes_coloured_ply_files_and_a_png(tmp_path, moved_pair):
 
 def test_plot_correspondence_draws_both_meshes(moved_pair, blob):
     src, tgt, _ = moved_pair
-    res = isojax.match(src, tgt, isojax.MatchConfig(radius=0.2))
+    res = isojax.match(src, tgt, isojax.MatchConfig.paper(radius=0.2))
     ax = viz.plot_correspondence(res, src, tgt)
     assert len(ax.collections) >= 2 and len(ax.lines) == len(res.matches)

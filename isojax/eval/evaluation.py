@@ -31,7 +31,7 @@ from ..pipeline import match
 from ..result import in_units_of_r
 from .datasets import Dataset, Pair, open_dataset
 from .groundtruth import identity_map
-from .metrics import oracle_perm, pair_context, princeton_curve, score_map
+from .metrics import dense_errors, oracle_perm, pair_context, princeton_curve, score_map
 from .protocol import shuffle_and_move
 
 __all__ = ["evaluate_pair", "evaluate_chunk", "chunks_by_source", "run_evaluation", "Interrupted", "write_reports",
@@ -47,12 +47,15 @@ PROTOCOLS = {
 
 
 def _methods(config: MatchConfig):
-    """isojax variants evaluated on every pair: Table 1's two costs, and the orientation-aware sign choice."""
-    return {
-        "isojax L2": config,
-        "isojax L2+kappa": config.replace(assignment_cost="l2+curvature"),
-        "isojax L2 +orientation": config.replace(flips="orientation"),
-    }
+    """isojax variants evaluated on every pair: with the default (tracked) config, the tracked method and the paper's
+    method beside it; and always the paper's Table 1 costs and its orientation-aware sign choice."""
+    paper = config if config.method == "paper" else config.replace(method="paper")
+    variants = {"isojax": config} if config.method == "tracked" else {}
+    names = ("isojax L2", "isojax L2+kappa", "isojax L2 +orientation") if config.method == "paper" else \
+        ("paper L2", "paper L2+kappa", "paper L2 +orientation")
+    variants.update({names[0]: paper, names[1]: paper.replace(assignment_cost="l2+curvature"),
+                     names[2]: paper.replace(flips="orientation")})
+    return variants
 
 
 class _ShapeCache:
@@ -115,8 +118,12 @@ def _records(pair: Pair, geo_src, geo_tgt, moved, results: dict, config: MatchCo
         gt = moved.carry(gt)
         gt_sym = None if gt_sym is None else moved.carry(gt_sym)
     rows, ctx = [], None
-    for method, res in results.items():
-        if ctx is None:  # every variant samples the same bases (same seed), so one context scores them all
+    # Every paper variant samples the same bases (same seed), so one context scores them all; the tracked method's
+    # images are target vertices, scored by a context of their own (with the paper bases' floor beside them).
+    paper = {m: r for m, r in results.items() if r.config.method == "paper"}
+    tracked = {m: r for m, r in results.items() if r.config.method == "tracked"}
+    for method, res in paper.items():
+        if ctx is None:
             base_idx_src = geo_src.mesh.from_file_index(res.base_idx_src)
             base_idx_tgt = geo_tgt.mesh.from_file_index(res.base_idx_tgt)
             ctx = pair_context(geo_src, geo_tgt, base_idx_src, base_idx_tgt, res.D_src, res.D_tgt, radius=res.radius,
@@ -125,6 +132,11 @@ def _records(pair: Pair, geo_src, geo_tgt, moved, results: dict, config: MatchCo
                         radius=res.radius, n_bases=[len(res.base_idx_src), len(res.base_idx_tgt)])
         seconds = res.timings.get("total", 0.0)
         rows.append(_row(base, ctx, res.perm, res.perm_initial, method=method, seconds=seconds, sweeps=res.n_sweeps))
+    for method, res in tracked.items():
+        rows.insert(0, _vertex_row(base, ctx, geo_src, geo_tgt, base_idx_src,
+                                   geo_tgt.mesh.from_file_index(res.base_idx_tgt), gt,
+                                   gt_sym, res.dense_map, method=method, seconds=res.timings.get("total", 0.0),
+                                   margin=(res.choice or {}).get("margin")))
     rows.append(_row(base, ctx, oracle_perm(ctx.G), method="ground-truth map", seconds=0.0))
     for name in peers:
         from .peers import run_peer
@@ -132,8 +144,34 @@ def _records(pair: Pair, geo_src, geo_tgt, moved, results: dict, config: MatchCo
         pr = run_peer(name, D_src=ctx.D_src, D_tgt=ctx.D_tgt, mesh_src=geo_src.mesh, mesh_tgt=geo_tgt.mesh,
                       base_idx_src=base_idx_src, base_idx_tgt=base_idx_tgt,
                       tgt_rows=geo_tgt.normalized_rows(base_idx_tgt))
-        rows.append(_row(base, ctx, pr.perm, method=name, seconds=pr.seconds))
+        if "dense" in pr.info:  # a dense method: scored at its own images (not snapped) and densely, as isojax's
+            dense = np.full(geo_src.mesh.n_input_vertices, -1, dtype=np.int64)
+            dense[geo_src.mesh.to_file_index(np.arange(geo_src.n_vertices))] = \
+                geo_tgt.mesh.to_file_index(pr.info["dense"])
+            rows.append(_vertex_row(base, ctx, geo_src, geo_tgt, base_idx_src, pr.info["images"], gt, gt_sym, dense,
+                                    method=name,
+                                    seconds=pr.seconds))
+        else:
+            rows.append(_row(base, ctx, pr.perm, method=name, seconds=pr.seconds))
     return rows
+
+
+def _vertex_row(base: dict, ctx, geo_src, geo_tgt, base_idx_src, images, gt, gt_sym, dense_map=None,
+                **extra) -> dict:
+    """One record of a map from the source bases to target VERTICES (``images``, loaded indices), scored by the one
+    scorer with the images as the target points, the paper bases' floor beside it, and the dense map's Princeton
+    errors (``dense_mean``, ``dense_within_005``, ``dense_errors`` on a seeded sample of 1000 listed vertices)."""
+    images = np.asarray(images, dtype=np.int64)
+    src = np.arange(len(images))
+    c = pair_context(geo_src, geo_tgt, base_idx_src, images, ctx.D_src, geo_tgt.pairwise(images),
+                     radius=ctx.radius, cutoff=ctx.cutoff, ground_truth=gt, symmetric=gt_sym)
+    row = dict(base, **extra)
+    row.update(score_map(c._replace(floor=ctx.floor), src))
+    if dense_map is not None:
+        err = dense_errors(dense_map, geo_src, geo_tgt, gt)
+        row.update(dense_mean=float(err.mean()), dense_within_005=float(np.mean(err <= 0.05)),
+                   dense_errors=err.tolist())
+    return in_units_of_r(row, ctx.radius)
 
 
 def _one_line(e) -> str:
@@ -344,6 +382,11 @@ def write_reports(rows: list[dict], out: Path, title: str = "", *, skipped: dict
     methods = list(dict.fromkeys(r["method"] for r in rows))
     curves = {m: princeton_curve([e for r in rows if r["method"] == m for e in r.get("princeton_errors", [])])
               for m in methods}
+    for m in methods:  # dense methods: the Princeton curve of every vertex, beside the one at the bases
+        errs = [e for r in rows if r["method"] == m for e in r.get("dense_errors", [])]
+        if errs:
+            curves[f"{m} dense"] = princeton_curve(errs)
+    methods = list(curves)
     t = next(iter(curves.values()))[0]
     lines = ["threshold_sqrt_area," + ",".join(f'"{m}"' for m in methods)]
     lines += [f"{t[i]:.3f}," + ",".join(f"{curves[m][1][i]:.4f}" for m in methods) for i in range(len(t))]
@@ -378,9 +421,13 @@ def summary_markdown(rows: list[dict], title: str = "", skipped: dict | None = N
              "confusion); mirror: of those, orientation < 0.5; flipped "
              "(with a symmetric ground truth): closer to the symmetric map than to the true one; symmetric-aware "
              "D_ground: the lower of the direct and the symmetric whole-map errors, averaged over the pairs that have "
-             "a symmetric ground truth only.", ""]
+             "a symmetric ground truth only. isojax (the default, tracked method) and dense peers map each source "
+             "base to a target VERTEX, so they can go below the floor; their dense error is the Princeton error of "
+             "every vertex's image (geodesic distance to the true image / sqrt(target area), 1000 sampled vertices a "
+             "pair).", ""]
     header = ("| dataset | method | pairs | initial D_ground, v_ground* | initial D_iso, v_iso* | D_ground, v_ground* "
-              "| D_iso, v_iso* | floor | sym-aware D_ground | confused (mirror) | flipped | s/pair |")
+              "| D_iso, v_iso* | floor | sym-aware D_ground | confused (mirror) | flipped | dense error, within 0.05 "
+              "| s/pair |")
     lines += [header, "|" + "---|" * (header.count("|") - 1)]
     datasets = list(dict.fromkeys(r.get("dataset", "") for r in rows))
     for ds in datasets:
@@ -403,11 +450,13 @@ def summary_markdown(rows: list[dict], title: str = "", skipped: dict | None = N
             has_sym = any("flipped" in r for r in sel)
             symaware = f"{mean('d_ground_symaware'):.3f}r" if has_sym else "-"
             n_flipped = f"{len(flipped)}/{len(sel)}" if has_sym else "-"
+            dense = "-" if math.isnan(mean("dense_mean")) else \
+                f"{mean('dense_mean'):.4f}, {100 * mean('dense_within_005'):.1f}%"
             lines.append(
                 f"| {ds} | {m} | {len(sel)} | {cell('d_ground_initial', 'v_ground_max_initial')} | "
                 f"{cell('d_iso_initial', 'v_iso_max_initial')} | {cell('d_ground', 'v_ground_max')} | "
                 f"{cell('d_iso', 'v_iso_max')} | {mean('d_ground_floor'):.3f}r | {symaware} | "
-                f"{len(conf)}/{len(sel)} ({len(mirror)}) | {n_flipped} | {mean('seconds'):.2f} |"
+                f"{len(conf)}/{len(sel)} ({len(mirror)}) | {n_flipped} | {dense} | {mean('seconds'):.2f} |"
             )
     lines += ["", f"One row per pair: pairs.md ({len({r['pair'] for r in rows})} pairs)."]
     if skipped:

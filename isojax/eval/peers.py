@@ -228,6 +228,7 @@ def zoomout(
     n_descr: int = 100,
     subsample: int | None = 2000,
     intrinsic: bool = False,
+    w_orient: float = 0.0,
 ) -> PeerResult:
     """ZoomOut (Melzi et al. 2019) from a descriptor-based functional map, restricted to the bases and snapped.
 
@@ -255,9 +256,12 @@ def zoomout(
       subsample: ZoomOut's iterations use this many farthest-point samples of each mesh (the final read-out uses all
         target vertices); None or a number at least the vertex count uses every vertex.
       intrinsic: use pyFM's intrinsic-triangulation Laplacian (robust_laplacian; for poorly shaped triangles).
+      w_orient: weight of pyFM's orientation-preserving term in the initial map's energy (0: off; the peer
+        ``"zoomout-orient"`` uses 1).
 
     Returns:
-      `PeerResult` with info ``images`` (``[n]`` target vertex of each source base before snapping), ``snap_distance``
+      `PeerResult` with info ``images`` (``[n]`` target vertex of each source base before snapping), ``dense``
+      (``[nv_src]`` target vertex of every source vertex, the map read at every vertex), ``snap_distance``
       (mean normalised distance from an image to its base), ``n_distinct`` (distinct target bases hit), ``k_init``,
       ``k_final``, ``descriptor`` and per-stage ``timings``.
 
@@ -306,7 +310,7 @@ def zoomout(
     timings["spectrum"] = t1 - t0
     model = FunctionalMapping(m_tgt, m_src)
     model.preprocess(n_descr=n_descr, descr_type=descriptor, k_process=k_final, k_descr=k_final)
-    model.fit(K=(k_init, k_init))
+    model.fit(K=(k_init, k_init), w_orient=float(w_orient))
     t2 = time.perf_counter()
     timings["initial_map"] = t2 - t1
     ev_tgt, ev_src = model.mesh1.eigenvectors, model.mesh2.eigenvectors
@@ -316,7 +320,8 @@ def zoomout(
     FM = zoomout_refine(
         model.FM_12, ev_tgt, ev_src, nit=(k_final - k_init) // step, step=step, A2=model.mesh2.A, subsample=sub
     )
-    images = np.asarray(FM_to_p2p(FM, ev_tgt, ev_src[base_idx_src]), dtype=np.int64)
+    dense = np.asarray(FM_to_p2p(FM, ev_tgt, ev_src), dtype=np.int64)  # every source vertex
+    images = dense[base_idx_src]
     t3 = time.perf_counter()
     timings["zoomout"] = t3 - t2
     snap = rows[:, images]  # [m, n]
@@ -325,6 +330,7 @@ def zoomout(
     timings["snap"] = seconds - (t3 - t0)
     info = {
         "images": images,
+        "dense": dense,
         "snap_distance": float(snap[perm, np.arange(len(perm))].mean()),
         "n_distinct": int(len(np.unique(perm))),
         "k_init": k_init,
@@ -417,13 +423,14 @@ def ott_gromov_wasserstein(D_src, D_tgt, *, mask_src=None, mask_tgt=None, epsilo
 # One entry point for the CLI
 
 PEERS = {"gw": gromov_wasserstein, "entropic-gw": entropic_gromov_wasserstein, "ott-gw": ott_gromov_wasserstein,
-         "zoomout": zoomout}
+         "zoomout": zoomout, "zoomout-orient": functools.partial(zoomout, w_orient=1.0)}
 
 _NEEDS = {
     "gw": ("D_src", "D_tgt"),
     "entropic-gw": ("D_src", "D_tgt"),
     "ott-gw": ("D_src", "D_tgt"),
     "zoomout": ("mesh_src", "mesh_tgt", "base_idx_src", "base_idx_tgt", "tgt_rows"),
+    "zoomout-orient": ("mesh_src", "mesh_tgt", "base_idx_src", "base_idx_tgt", "tgt_rows"),
 }
 
 
@@ -466,6 +473,6 @@ def run_peer(
     missing = [k for k in _NEEDS[name] if given[k] is None]
     if missing:
         raise ConfigError(f"peer '{name}' needs {', '.join(missing)}; pass them to run_peer")
-    if name == "zoomout":
-        return zoomout(mesh_src, mesh_tgt, base_idx_src, base_idx_tgt, tgt_rows, **options)
+    if name in ("zoomout", "zoomout-orient"):
+        return PEERS[name](mesh_src, mesh_tgt, base_idx_src, base_idx_tgt, tgt_rows, **options)
     return PEERS[name](D_src, D_tgt, **options)

@@ -1,0 +1,306 @@
+"""Vertex-level refinement and the dense map (jitted JAX, one pair, static shapes; NumPy only at the edges).
+
+A base-to-base map cannot beat the sampling floor (about 0.47r): each source base's true image lies somewhere between
+the independently sampled target bases. Three kernels take a chosen hypothesis from matched bases to every vertex:
+
+    refine_vertices   each matched image moves to the target VERTEX that best fits its distances to the other
+                      matched images:  t_i <- argmin_{v near t_i} sum_j w_ij |d_T(v, t_j) - d_S(s_i, s_j)|
+    trilaterate       every source vertex x gets the target vertex that best fits its distances to the landmarks
+                      nearest it:      T(x) = argmin_{v near t_j0} sum_{j in N_k(x)} w_j(x) |d_T(v, t_j) - d_S(x, s_j)|
+    zoomout_local     ZoomOut (Melzi et al. 2019) on Laplace-Beltrami bases, the pointwise search restricted to the
+                      3D neighbourhood of each current image (linear in the vertex count, and the map stays near the
+                      hypothesis it started from)
+
+and `spectral_residual` / `local_rigidity` score a dense map without ground truth (the choice among hypotheses).
+Every kernel is written for ONE pair; padded rows carry a mask or a prohibitive distance. Static arguments (candidate
+counts, batch sizes, ZoomOut's schedule) and array shapes trigger recompilation: vertex counts are padded to
+`vertex_bucket` so meshes of similar size share compiled code.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial import cKDTree
+
+__all__ = ["VERTEX_BUCKET", "vertex_bucket", "RefineResult", "anchor_weights", "refine_vertices", "trilaterate",
+           "exact_votes", "exact_dense", "candidate_count", "target_neighborhoods", "zoomout_local", "functional_map",
+           "spectral_residual", "local_rigidity"]
+
+#: Vertex counts are padded to a multiple of this for the dense kernels (FAUST's 4998-5003 vertices share one size).
+VERTEX_BUCKET = 512
+
+
+def vertex_bucket(nv: int, step: int = VERTEX_BUCKET) -> int:
+    """``nv`` rounded up to a multiple of ``step``."""
+    return int(-(-nv // step) * step)
+
+
+class RefineResult(NamedTuple):
+    """Output of `refine_vertices`.
+
+    Attributes:
+      img: ``[n]`` int32 new target vertex of each point (unchanged where masked out).
+      cost: ``[n]`` weighted mean |d_T - d_S| residual at the new image (normalised distances).
+      cost_old: ``[n]`` the same at the old image.
+    """
+
+    img: jax.Array
+    cost: jax.Array
+    cost_old: jax.Array
+
+
+def anchor_weights(D_S: jax.Array, mask: jax.Array, scale: float | jax.Array | None = None) -> jax.Array:
+    """``[n, n]`` anchor weights: zero on the diagonal and for masked points; ``exp(-d_S / scale)`` if ``scale`` is
+    given (nearer anchors count more: long geodesics carry more non-isometry and Dijkstra error), else uniform."""
+    n = D_S.shape[0]
+    w = (mask[:, None] & mask[None, :] & ~jnp.eye(n, dtype=bool)).astype(D_S.dtype)
+    if scale is not None:
+        w = w * jnp.exp(-D_S / scale)
+    return w
+
+
+@functools.partial(jax.jit, static_argnames=("n_cand", "batch"))
+def refine_vertices(rows_T: jax.Array, D_S: jax.Array, W: jax.Array, mask: jax.Array, *, n_cand: int = 512,
+                    batch: int = 16) -> RefineResult:
+    """One Jacobi round of vertex-level refinement (all images move at once, from the same rows; the caller
+    recomputes Dijkstra rows from the moved images between rounds).
+
+    Args:
+      rows_T: ``[n, V]`` normalised target distances from the current image of point j to every target vertex
+        (row j is the current image's own Dijkstra row, so its zero is the current image; padded columns large).
+      D_S: ``[n, n]`` normalised source distances between the source points.
+      W: ``[n, n]`` anchor weights (`anchor_weights`; row i: how much anchor j counts for point i).
+      mask: ``[n]`` bool, real matched points.
+      n_cand: candidates per point: the target vertices nearest its current image (static).
+      batch: points evaluated at once inside ``lax.map`` (static; bounds memory to batch x n_cand x n floats).
+
+    Returns:
+      `RefineResult`. The current image is always a candidate, so for fixed anchors the residual never increases.
+    """
+    n, V = rows_T.shape
+    k = min(n_cand, V)
+    _, cand = jax.lax.top_k(-rows_T, k)  # [n, k] nearest vertices to each current image
+    # The current image first, whatever top_k does with ties at distance 0 (coincident vertices).
+    cur = jnp.argmin(rows_T, axis=1)
+    cand = jnp.concatenate([cur[:, None], cand[:, :-1]], axis=1)
+    wsum = jnp.maximum(jnp.sum(W, axis=1), 1e-30)
+
+    def one(i):
+        R = rows_T[:, cand[i]]  # [n_j, k]: d_T(candidate, t_j)
+        c = jnp.sum(W[i][:, None] * jnp.abs(R - D_S[i][:, None]), axis=0) / wsum[i]  # [k]
+        b = jnp.argmin(c)  # the first minimum: the current image wins ties
+        return cand[i, b], c[b], c[0]
+
+    img, cost, cost_old = jax.lax.map(one, jnp.arange(n), batch_size=min(batch, n))
+    img = jnp.where(mask, img, cur)
+    return RefineResult(img.astype(jnp.int32), jnp.where(mask, cost, 0.0), jnp.where(mask, cost_old, 0.0))
+
+
+@functools.partial(jax.jit, static_argnames=("k", "n_cand", "batch"))
+def trilaterate(S: jax.Array, T: jax.Array, lm_mask: jax.Array, D_lm: jax.Array, *, k: int = 12, n_cand: int = 256,
+                eps: float | jax.Array = 0.02, batch: int = 256) -> tuple[jax.Array, jax.Array]:
+    """Local trilateration of every source vertex from matched landmarks (s_j -> t_j).
+
+    Vertex x is placed from the k landmarks nearest its geodesically nearest landmark j0 (taken per landmark, so the
+    ``[k, n_cand]`` block of target distances is gathered once per landmark), weighted 1 / (d_S(x, s_j) + eps) (near
+    landmarks carry the least non-isometry), over the ``n_cand`` target vertices nearest t_j0.
+
+    Args:
+      S: ``[n, Vs]`` normalised source distances from each landmark s_j to every source vertex.
+      T: ``[n, Vt]`` normalised target distances from each landmark's image t_j to every target vertex.
+      lm_mask: ``[n]`` bool, real landmarks (padding rows are never chosen).
+      D_lm: ``[n, n]`` normalised source distances between the landmarks.
+      k: landmarks per vertex (static); n_cand: candidate target vertices per vertex (static).
+      eps: the weights' offset (normalised distance).
+      batch: source vertices per ``lax.map`` step (static).
+
+    Returns:
+      ``(img [Vs] int32, cost [Vs])``: the target vertex of every source vertex and its weighted mean residual.
+    """
+    n, Vs = S.shape
+    kk, kc = min(k, n), min(n_cand, T.shape[1])
+    big = jnp.asarray(1e6, S.dtype)
+    Sm = jnp.where(lm_mask[:, None], S, big)
+    _, cand_of = jax.lax.top_k(-T, kc)  # [n, kc] target vertices nearest each landmark's image
+    L = jnp.where(lm_mask[:, None] & lm_mask[None, :], D_lm, big)
+    _, nbl = jax.lax.top_k(-L, kk)  # [n, kk] nearest landmarks of each landmark (by source distance)
+    R_all = T[nbl[:, :, None], cand_of[:, None, :]]  # [n, kk, kc]
+    j0 = jnp.argmin(Sm, axis=0)  # [Vs] nearest landmark of every source vertex
+
+    def one(args):
+        j, x = args
+        d_x = Sm[nbl[j], x]  # [kk]
+        w = jnp.where(d_x < big, 1.0 / (d_x + eps), 0.0)
+        c = jnp.sum(w[:, None] * jnp.abs(R_all[j] - d_x[:, None]), axis=0) / jnp.maximum(jnp.sum(w), 1e-30)
+        b = jnp.argmin(c)
+        return cand_of[j, b], c[b]
+
+    img, cost = jax.lax.map(one, (j0, jnp.arange(Vs)), batch_size=min(batch, Vs))
+    return img.astype(jnp.int32), cost
+
+
+@functools.partial(jax.jit, static_argnames=("batch",))
+def exact_votes(rows_T: jax.Array, D_S: jax.Array, mask: jax.Array, tol: float | jax.Array, *,
+                batch: int = 8) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """For each matched point i, the target vertex whose distances to the other points' images agree EXACTLY (within
+    ``tol``) with the source distances for the most points: the votes are #{j: |d_T(v, t_j) - d_S(s_i, s_j)| < tol}.
+
+    On an exact isometry (a shape against a relabelled, moved copy of itself) the true image of s_i collects a vote
+    from every correctly placed point, so a minority of wrong points cannot stop it; on a non-isometric pair almost no
+    distance agrees to ``tol`` and the votes stay near 0.
+
+    Args:
+      rows_T: ``[n, V]`` normalised target rows from the current images (padded columns large).
+      D_S: ``[n, n]`` normalised source distances; mask: ``[n]`` real points.
+      tol: agreement tolerance (normalised distance).
+
+    Returns:
+      ``(best [n] int32, votes [n], votes_current [n])``: the best vertex, its votes, and the current image's.
+    """
+    n, V = rows_T.shape
+    valid = mask[None, :] & mask[:, None] & ~jnp.eye(n, dtype=bool)
+    cur = jnp.argmin(rows_T, axis=1)
+
+    def one(i):
+        agree = (jnp.abs(rows_T - D_S[i][:, None]) < tol) & valid[i][:, None]  # [n, V]
+        votes = jnp.sum(agree, axis=0)
+        b = jnp.argmax(votes)
+        return b, votes[b], votes[cur[i]]
+
+    best, votes, now = jax.lax.map(one, jnp.arange(n), batch_size=min(batch, n))
+    return best.astype(jnp.int32), votes, now
+
+
+@functools.partial(jax.jit, static_argnames=("k", "n_cand", "batch"))
+def exact_dense(S: jax.Array, T: jax.Array, lm_mask: jax.Array, D_lm: jax.Array, img: jax.Array, *, k: int = 12,
+                n_cand: int = 256, tol: float | jax.Array = 1e-5, quorum: float = 0.75,
+                batch: int = 256) -> jax.Array:
+    """Snap a dense map to exact fits: each source vertex moves to the candidate (near its nearest landmark's image,
+    as in `trilaterate`) whose distances to its k nearest landmarks' images agree within ``tol`` with its own for at
+    least ``quorum`` of them, and for more of them than at its current image. Where no candidate agrees exactly (any
+    pair that is not an exact isometry) the map is unchanged.
+
+    Returns:
+      ``[Vs]`` int32 map.
+    """
+    n, Vs = S.shape
+    kk, kc = min(k, n), min(n_cand, T.shape[1])
+    big = jnp.asarray(1e6, S.dtype)
+    Sm = jnp.where(lm_mask[:, None], S, big)
+    _, cand_of = jax.lax.top_k(-T, kc)
+    L = jnp.where(lm_mask[:, None] & lm_mask[None, :], D_lm, big)
+    _, nbl = jax.lax.top_k(-L, kk)
+    j0 = jnp.argmin(Sm, axis=0)
+
+    def one(args):
+        j, x, cur = args
+        lms = nbl[j]
+        d_x = Sm[lms, x]
+        ok = d_x < big
+        c = jnp.concatenate([cur[None], cand_of[j]])
+        agree = (jnp.abs(T[lms[:, None], c[None, :]] - d_x[:, None]) < tol) & ok[:, None]
+        votes = jnp.sum(agree, axis=0)
+        b = jnp.argmax(votes)
+        accept = (votes[b] >= quorum * jnp.sum(ok)) & (votes[b] > votes[0])
+        return jnp.where(accept, c[b], cur)
+
+    return jax.lax.map(one, (j0, jnp.arange(Vs), img), batch_size=min(batch, Vs)).astype(jnp.int32)
+
+
+def candidate_count(S_rows: np.ndarray, radius: float, n_vertices_tgt: int, n_vertices_src: int,
+                    factor: float = 1.5) -> int:
+    """A static candidate count for `trilaterate`: the most source vertices within ``factor * radius`` of a
+    landmark, scaled to the target's vertex count, rounded up to a power of two (pairs of similar size share a
+    kernel)."""
+    cnt = int((S_rows <= factor * radius).sum(axis=1).max())
+    cnt = int(np.ceil(cnt * n_vertices_tgt / max(n_vertices_src, 1)))
+    return int(min(2 ** int(np.ceil(np.log2(max(cnt, 16)))), n_vertices_tgt))
+
+
+def target_neighborhoods(V_tgt: np.ndarray, n_nb: int) -> np.ndarray:
+    """``[Vt, n_nb]`` int32: each target vertex's ``n_nb`` nearest vertices in 3D (itself first)."""
+    _, idx = cKDTree(V_tgt).query(V_tgt, k=min(n_nb, len(V_tgt)))
+    return np.asarray(idx, dtype=np.int32).reshape(len(V_tgt), -1)
+
+
+def functional_map(phi_s: jax.Array, mass_s: jax.Array, phi_t: jax.Array, img: jax.Array, k: int) -> jax.Array:
+    """``[k, k]`` C = Phi_S^T M_S Phi_T[img] (first k basis functions; mass-orthonormal bases)."""
+    return (phi_s[:, :k] * mass_s[:, None]).T @ phi_t[img, :k]
+
+
+def _lstsq_map(A: jax.Array, B: jax.Array) -> jax.Array:
+    """``[k, k]`` least-squares C with A C ~ B, by the normal equations with a small ridge (A is tall)."""
+    G = A.T @ A
+    return jnp.linalg.solve(G + 1e-8 * jnp.trace(G) / G.shape[0] * jnp.eye(G.shape[0], dtype=G.dtype), A.T @ B)
+
+
+def _search(q: jax.Array, emb_t: jax.Array, cand: jax.Array, batch: int) -> tuple[jax.Array, jax.Array]:
+    """For each source row q_x, the candidate y in cand[x] minimising ||q_x - emb_t[y]|| (emb_t = Phi_T C^T carries
+    the target's diracs to the source basis, pyFM's convention)."""
+    def one(args):
+        qx, cx = args
+        d = jnp.sum((emb_t[cx] - qx[None, :]) ** 2, axis=1)
+        b = jnp.argmin(d)
+        return cx[b], d[b]
+
+    return jax.lax.map(one, (q, cand), batch_size=batch)
+
+
+@functools.partial(jax.jit, static_argnames=("k_init", "k_final", "step", "batch"))
+def zoomout_local(phi_s, mass_s, phi_t, nbrs, img0, sub, *, k_init: int = 10, k_final: int = 80, step: int = 5,
+                  batch: int = 512):
+    """ZoomOut with the pointwise search restricted to the neighbourhood of each current image.
+
+    During the iterations only the ``sub`` source vertices are searched and the functional map is their least-squares
+    fit (as pyFM does with a subsample); at the end every vertex is searched once at ``k_final``.
+
+    Args:
+      phi_s: ``[Vs, K]`` source eigenvectors; mass_s: ``[Vs]`` lumped areas (unit-area mesh; zero on padding).
+      phi_t: ``[Vt, K]`` target eigenvectors (K >= k_final).
+      nbrs: ``[Vt, n_nb]`` int32 target neighbourhoods (`target_neighborhoods`).
+      img0: ``[Vs]`` int32 initial map; sub: ``[s]`` int32 source vertices searched during the iterations.
+      k_init, k_final, step: the spectral upsampling schedule (static).
+
+    Returns:
+      ``(img [Vs] int32, C [k_final, k_final])``: the refined map and its final functional map.
+    """
+    img_sub = img0[sub]
+    A = phi_s[sub]
+    for k in range(k_init, k_final + 1, step):
+        C = _lstsq_map(A[:, :k], phi_t[img_sub, :k])
+        img_sub, _ = _search(A[:, :k], phi_t[:, :k] @ C.T, nbrs[img_sub], batch)
+    C = _lstsq_map(A[:, :k_final], phi_t[img_sub, :k_final])
+    img = img0.at[sub].set(img_sub)
+    img, _ = _search(phi_s[:, :k_final], phi_t[:, :k_final] @ C.T, nbrs[img], batch)
+    return img.astype(jnp.int32), functional_map(phi_s, mass_s, phi_t, img, k_final)
+
+
+@functools.partial(jax.jit, static_argnames=("k",))
+def spectral_residual(phi_s, mass_s, phi_t, img, *, k: int) -> jax.Array:
+    """How isometric a dense map looks at spectral scale k: the mass-weighted mean over source vertices of
+    ||Phi_S[x] C - Phi_T[img x]||^2 / k with C the map's own functional map (the ZoomOut energy)."""
+    C = functional_map(phi_s, mass_s, phi_t, img, k)
+    r = jnp.sum((phi_s[:, :k] @ C - phi_t[img, :k]) ** 2, axis=1)
+    return jnp.sum(mass_s * r) / jnp.sum(mass_s) / k
+
+
+def local_rigidity(P: np.ndarray, Q: np.ndarray, nbr_mask: np.ndarray) -> np.ndarray:
+    """``[n]`` RMS residual of the best rotation + translation (no reflection) taking each neighbourhood of points
+    ``P`` ``[s, 3]`` onto their images ``Q`` ``[s, 3]``; ``nbr_mask`` ``[n, s]`` says which points form neighbourhood
+    i. Articulated shapes move nearly rigidly piece by piece, so a correct map has small residuals everywhere; one that
+    swaps front and back (an orientation-keeping confusion) does not, where the shape is not symmetric."""
+    w = nbr_mask.astype(np.float64)
+    cnt = np.maximum(w.sum(1), 1.0)
+    mp, mq = (w @ P) / cnt[:, None], (w @ Q) / cnt[:, None]
+    H = np.einsum("ns,sa,sb->nab", w, P, Q) - cnt[:, None, None] * mp[:, :, None] * mq[:, None, :]
+    pp = w @ np.sum(P * P, 1) - cnt * np.sum(mp * mp, 1)
+    qq = w @ np.sum(Q * Q, 1) - cnt * np.sum(mq * mq, 1)
+    U, S, Vt = np.linalg.svd(H)
+    S = S.copy()
+    S[:, -1] *= np.sign(np.linalg.det(U @ Vt))
+    return np.sqrt(np.maximum(pp + qq - 2.0 * S.sum(1), 0.0) / cnt)

@@ -1,0 +1,105 @@
+"""Laplace-Beltrami spectra and the spectral point descriptors the tracked pipeline uses (NumPy/SciPy).
+
+`spectrum` builds the cotangent stiffness matrix and the lumped (barycentric) mass matrix of a `Mesh` and solves the
+generalised eigenproblem with ``scipy.sparse.linalg.eigsh`` in shift-invert mode, on the mesh scaled to unit area (so
+eigenvalues are comparable between shapes). `wks` evaluates the wave kernel signature (Aubry et al. 2011) on energy
+scales shared by both shapes of a pair; `mean_curvature` is the scale-free signed mean curvature. These are the
+spectral half of the dense stage (`isojax.dense.zoomout_local`) and evidence in the choice among hypotheses.
+"""
+
+from __future__ import annotations
+
+import weakref
+from typing import NamedTuple
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+
+from .errors import IsojaxError
+
+__all__ = ["Spectrum", "cotangent_laplacian", "spectrum", "wks_energies", "wks", "mean_curvature"]
+
+
+class Spectrum(NamedTuple):
+    """Laplace-Beltrami eigenpairs of one mesh scaled to unit area.
+
+    Attributes:
+      evals: ``[k]`` ascending eigenvalues (the first is ~0).
+      evecs: ``[nv, k]`` eigenvectors, orthonormal for the mass matrix.
+      mass: ``[nv]`` lumped vertex areas (of the unit-area mesh).
+    """
+
+    evals: np.ndarray
+    evecs: np.ndarray
+    mass: np.ndarray
+
+
+def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
+    """``[nv, nv]`` positive semi-definite cotangent stiffness matrix: W_ij = -(cot a_ij + cot b_ij) / 2 off the
+    diagonal, rows summing to zero."""
+    nv = len(V)
+    rows, cols, vals = [], [], []
+    for a, b, c in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        u, w = V[F[:, a]] - V[F[:, c]], V[F[:, b]] - V[F[:, c]]  # the angle at corner c faces edge (a, b)
+        cot = np.einsum("ij,ij->i", u, w) / np.maximum(np.linalg.norm(np.cross(u, w), axis=1), 1e-300)
+        rows += [F[:, a], F[:, b]]
+        cols += [F[:, b], F[:, a]]
+        vals += [0.5 * cot, 0.5 * cot]
+    W = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(nv, nv))
+    return (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsr()
+
+
+_SPECTRA: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Mesh -> {k: Spectrum}
+
+
+def spectrum(mesh, k: int = 80) -> Spectrum:
+    """The ``k`` smallest Laplace-Beltrami eigenpairs of ``mesh`` (an isojax `Mesh`) scaled to unit area, computed
+    once per mesh and ``k`` (a shape in many pairs is solved once)."""
+    try:
+        memo = _SPECTRA.setdefault(mesh, {})
+    except TypeError:  # not weak-referenceable
+        memo = {}
+    if k in memo:
+        return memo[k]
+    k = int(min(k, mesh.n_vertices - 2))
+    s = 1.0 / np.sqrt(mesh.area)
+    L = cotangent_laplacian(mesh.vertices * s, mesh.faces)
+    mass = mesh.vertex_areas * s * s
+    try:
+        evals, evecs = sla.eigsh(L, k=k, M=sp.diags(mass), sigma=-1e-3, which="LM")
+    except (RuntimeError, sla.ArpackError) as e:  # pragma: no cover - a degenerate mesh passes validation rarely
+        raise IsojaxError(f"{mesh.name}: the Laplace-Beltrami eigenproblem failed ({' '.join(str(e).split())}); "
+                          "repair the mesh (degenerate triangles), or use MatchConfig.paper()") from None
+    order = np.argsort(evals)
+    out = Spectrum(np.maximum(evals[order], 0.0), evecs[:, order], mass)
+    memo[k] = out
+    return out
+
+
+def wks_energies(spec_a: Spectrum, spec_b: Spectrum, n: int = 32) -> tuple[np.ndarray, float]:
+    """``(energies [n], sigma)``: log-eigenvalue energies shared by two shapes (Aubry et al.)."""
+    lo = np.log(max(spec_a.evals[1], spec_b.evals[1], 1e-12))
+    hi = np.log(max(min(spec_a.evals[-1], spec_b.evals[-1]), 1e-12))
+    e = np.linspace(lo, hi, n + 2)[1:-1]
+    sigma = 7.0 * (e[1] - e[0]) if n > 1 and e[1] > e[0] else 1.0
+    return e, float(sigma)
+
+
+def wks(spec: Spectrum, energies: np.ndarray, sigma: float) -> np.ndarray:
+    """``[nv, n]`` wave kernel signature at every vertex, each energy scaled by its area-weighted mean (so it does
+    not depend on the sampling)."""
+    le = np.log(np.maximum(spec.evals[1:], 1e-12))
+    g = np.exp(-((energies[:, None] - le[None, :]) ** 2) / (2 * sigma**2))  # [n, k-1]
+    full = spec.evecs[:, 1:] ** 2 @ g.T
+    return full / np.maximum(spec.mass @ full, 1e-300)[None, :]
+
+
+def mean_curvature(mesh) -> np.ndarray:
+    """``[nv]`` signed mean curvature (positive where the surface is convex, outward normals), times the mesh's
+    sqrt(area) so it is scale free: H_i = (L x)_i . n_i / (2 A_i) with the cotangent Laplacian L."""
+    from .orientation import vertex_normals
+
+    V, F = mesh.vertices, mesh.faces
+    Hn = (cotangent_laplacian(V, F) @ V) / (2.0 * np.maximum(mesh.vertex_areas, 1e-300)[:, None])
+    return np.einsum("ij,ij->i", Hn, vertex_normals(V, F)) * np.sqrt(mesh.area)

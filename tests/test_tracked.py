@@ -1,0 +1,200 @@
+"""The default (tracked) method: hypotheses tracked coarse to fine, vertex refinement and the dense map.
+
+Its promises: the choice among hypotheses never sees the ground truth; a shape matched to its own shuffled, rigidly
+moved copy comes back exactly (bases within 0.05r, the dense map equal to the shuffle on at least 99% of vertices);
+vertex refinement never raises the fit residual; the paper's preset still gives the paper's maps, bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import isojax
+from isojax.demo import make_demo_pair
+from isojax.dense import anchor_weights, refine_vertices, trilaterate
+from isojax.eval.groundtruth import VertexMap
+from isojax.eval.protocol import shuffle_and_move
+from isojax.mesh import inverse_permutation
+
+HERE = Path(__file__).parent
+
+
+@pytest.fixture(scope="module")
+def demo():
+    p = make_demo_pair(resolution=48)
+    return isojax.load_mesh((p.source_vertices, p.faces), name="demo-rest"), \
+        isojax.load_mesh((p.target_vertices, p.faces), name="demo-walk")
+
+
+@pytest.fixture(scope="module")
+def demo_result(demo):
+    return isojax.match(demo[0], demo[1], ground_truth="identity")
+
+
+def test_the_default_is_the_tracked_method_with_a_dense_map(demo, demo_result):
+    r = demo_result
+    assert r.config.method == "tracked" and isojax.MatchConfig.paper().method == "paper"
+    assert r.dense_map.shape == (demo[0].n_vertices,) and r.dense_map.min() >= 0
+    np.testing.assert_array_equal(r.base_idx_tgt, r.dense_map[r.base_idx_src])  # base images = the dense map's
+    np.testing.assert_array_equal(r.perm, np.arange(len(r.base_idx_src)))
+    c = r.choice
+    assert c["winner"] == r.chosen and c["winner"] in c["survivors"] and len(r.candidates) == 16
+    assert (c["runner_up"] == -1) == (len(c["survivors"]) == 1) and c["margin"] >= 0
+    # The demo poses are a near-isometry without symmetry: the map is right at the bases and densely.
+    g = r.ground_truth
+    assert g["d_ground"] < 0.2 * r.radius and g["d_ground"] < g["d_ground_floor"]
+    assert g["dense_mean"] < 0.02 and g["dense_within_005"] > 0.85
+    d = r.to_dict()
+    assert "dense_map" not in d and "choice" in d and len(r.to_dict(dense=True)["dense_map"]) == demo[0].n_vertices
+
+
+def test_the_choice_uses_no_ground_truth(demo, demo_result):
+    # A ground truth permuted at random (a wrong one) scores differently but changes nothing in the map.
+    n = demo[0].n_vertices
+    wrong = VertexMap(np.arange(n), np.random.default_rng(0).permutation(n), "wrong")
+    a = isojax.match(demo[0], demo[1], ground_truth=wrong)
+    b = isojax.match(demo[0], demo[1])
+    for r in (a, b):
+        np.testing.assert_array_equal(r.dense_map, demo_result.dense_map)
+        np.testing.assert_array_equal(r.base_idx_tgt, demo_result.base_idx_tgt)
+        assert r.choice["winner"] == demo_result.choice["winner"]
+    assert a.ground_truth["d_ground"] > 10 * demo_result.ground_truth["d_ground"]
+    assert b.ground_truth is None
+
+
+def _self_match(mesh, seed=0, **config):
+    moved = shuffle_and_move(mesh, seed=seed)
+    inv = inverse_permutation(moved.order)  # source vertex v is moved vertex inv[v]
+    truth = VertexMap(np.arange(mesh.n_vertices), inv, "shuffle")
+    r = isojax.match(mesh, moved.mesh, isojax.MatchConfig(seed=seed, **config), ground_truth=truth)
+    return r, inv
+
+
+def test_a_shape_matched_to_its_shuffled_moved_copy_comes_back(demo):
+    r, inv = _self_match(demo[0])
+    assert r.ground_truth["d_ground"] <= 0.05 * r.radius
+    assert np.mean(r.dense_map == inv) >= 0.99
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", ["faust_5k_bcicp/vtx_5k/tr_reg_000.off", "tosca_isometric_5k_bcicp/vtx_5k/wolf0.off"])
+def test_a_real_shape_matched_to_its_shuffled_moved_copy_comes_back(data_dir, path):
+    r, inv = _self_match(isojax.load_mesh(data_dir / path), seed=1)
+    assert r.ground_truth["d_ground"] <= 0.05 * r.radius
+    assert np.mean(r.dense_map == inv) >= 0.99
+
+
+def test_the_dense_map_of_a_mesh_onto_itself_is_the_identity(demo):
+    r = isojax.match(demo[0], demo[0])
+    np.testing.assert_array_equal(r.dense_map, np.arange(demo[0].n_vertices))
+    # The trilateration alone, from exact landmarks (every vertex's distances to them are exact): the identity.
+    geo = isojax.MeshGeodesics(demo[0])
+    lm = isojax.sample_bases(geo, 0.08, seed=0).base_idx
+    S = geo.normalized_rows(lm).astype(np.float32)
+    D = geo.pairwise(lm).astype(np.float32)
+    img, cost = trilaterate(jnp.asarray(S), jnp.asarray(S), jnp.ones(len(lm), bool), jnp.asarray(D), n_cand=256)
+    np.testing.assert_array_equal(np.asarray(img), np.arange(demo[0].n_vertices))
+    assert float(np.max(cost)) < 1e-6
+
+
+def test_vertex_refinement_never_raises_the_residual(demo):
+    geo_s, geo_t = isojax.MeshGeodesics(demo[0]), isojax.MeshGeodesics(demo[1])
+    src = isojax.sample_bases(geo_s, 0.1, seed=0).base_idx
+    rng = np.random.default_rng(1)
+    for trial in range(3):
+        # images: the true ones, pushed to random nearby vertices (and two far off), as a coarse map leaves them
+        img = np.array([rng.choice(np.flatnonzero(geo_t.rows([v])[0] <= 0.08 * geo_t.diameter)) for v in src])
+        img[:2] = rng.integers(0, demo[1].n_vertices, 2)
+        mask = jnp.asarray(rng.random(len(src)) > 0.1 * trial)
+        D_S = jnp.asarray(geo_s.pairwise(src), jnp.float32)
+        W = anchor_weights(D_S, mask, 0.15 if trial else None)
+        rows = jnp.asarray(geo_t.normalized_rows(img), jnp.float32)
+        res = refine_vertices(rows, D_S, W, mask, n_cand=128)
+        cost, old = np.asarray(res.cost), np.asarray(res.cost_old)
+        assert np.all(cost <= old + 1e-7)
+        assert np.all(np.asarray(res.img)[~np.asarray(mask)] == img[~np.asarray(mask)])
+        assert np.mean(cost) < np.mean(old)  # and it does move the perturbed images
+
+
+def test_the_paper_preset_gives_the_papers_maps_exactly(demo):
+    # Maps recorded from isojax before the tracked method existed (MatchConfig() was then the paper's method), on the
+    # demo pair at resolution 48 against a shuffled, moved target: the preset must reproduce them bit for bit.
+    want = json.loads((HERE / "data" / "paper_maps_demo48.json").read_text())
+    tgt = shuffle_and_move(demo[1], seed=3).mesh
+    for key, maps in want.items():
+        seed, flips = (part.split("=")[1] for part in key.split(","))
+        r = isojax.match(demo[0], tgt, isojax.MatchConfig.paper(seed=int(seed), flips=flips))
+        for name, values in maps.items():
+            np.testing.assert_array_equal(getattr(r, name), values, err_msg=f"{key}: {name}")
+        assert r.dense_map is None and r.choice is None
+
+
+def test_paper_only_options_are_refused_by_the_tracked_method_in_one_line():
+    for change in ({"flips": "orientation"}, {"soft": "refine"}, {"assignment_cost": "l2+curvature"},
+                   {"assignment_solver": "jax"}, {"flip_candidates": 8}):
+        with pytest.raises(isojax.ConfigError, match=r"option of the paper's method; use MatchConfig.paper\(") as e:
+            isojax.MatchConfig(**change)
+        assert "\n" not in str(e.value)
+        assert isojax.MatchConfig.paper(**change).method == "paper"
+
+
+def test_a_report_with_a_dense_map_reads_back(tmp_path, demo_result):
+    from isojax._files import json_text
+
+    path = tmp_path / "out.json"
+    path.write_text(json_text(demo_result.to_dict(dense=True)))
+    back = isojax.load_result(path)
+    np.testing.assert_array_equal(back.dense_map, demo_result.dense_map)
+    assert back.choice == json.loads(json_text(demo_result.choice)) and back.config == demo_result.config
+    assert back.ground_truth["dense_mean"] == pytest.approx(demo_result.ground_truth["dense_mean"])
+
+
+def test_match_many_runs_the_tracked_method_like_match(demo):
+    moved = shuffle_and_move(demo[1], seed=4).mesh
+    pairs = [(demo[0], demo[1]), (demo[0], moved)]
+    many = isojax.match_many(pairs)
+    for (a, b), r in zip(pairs, many, strict=True):
+        one = isojax.match(a, b)
+        np.testing.assert_array_equal(r.dense_map, one.dense_map)
+        np.testing.assert_array_equal(r.base_idx_tgt, one.base_idx_tgt)
+        assert r.choice["winner"] == one.choice["winner"]
+
+
+def _write_off(path, mesh):
+    lines = ["OFF", f"{mesh.n_vertices} {len(mesh.faces)} 0"]
+    lines += [" ".join(f"{x:.17g}" for x in v) for v in mesh.vertices]
+    path.write_text("\n".join(lines + [f"3 {a} {b} {c}" for a, b, c in mesh.faces]) + "\n")
+    return str(path)
+
+
+def test_the_cli_writes_the_dense_map_and_exports_the_pair(tmp_path, demo, capsys):
+    from isojax.cli import main
+
+    src, tgt = _write_off(tmp_path / "a.off", demo[0]), _write_off(tmp_path / "b.off", demo[1])
+    out = tmp_path / "out.json"
+    assert main(["match", src, tgt, "-o", str(out), "--dense", "--export", str(tmp_path / "pair"), "-q"]) == 0
+    d = json.loads(out.read_text())
+    assert len(d["dense_map"]) == demo[0].n_vertices and d["config"]["method"] == "tracked"
+    assert d["base_idx_tgt"] == [d["dense_map"][i] for i in d["base_idx_src"]]
+    for name in ("source.ply", "target.ply", "pair.png"):
+        assert (tmp_path / "pair" / name).stat().st_size > 0
+    import trimesh
+
+    ply = trimesh.load(tmp_path / "pair" / "target.ply", process=False)
+    assert len(ply.vertices) == demo[1].n_vertices and ply.visual.vertex_colors.shape == (demo[1].n_vertices, 4)
+    # The paper's preset maps bases only: asking it for a dense map is a one-line error, and writes nothing.
+    capsys.readouterr()
+    out2 = tmp_path / "paper.json"
+    assert main(["match", src, tgt, "-o", str(out2), "--preset", "paper", "--dense"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("isojax: error: --dense needs a dense map") and "\n" not in err and not out2.exists()
+    assert main(["match", src, tgt, "-o", str(out2), "--preset", "paper", "-q"]) == 0
+    assert json.loads(out2.read_text())["config"]["method"] == "paper" and "dense_map" not in out2.read_text()
+    # A paper-only flag without the preset: one line naming the fix.
+    assert main(["match", src, tgt, "--flips", "orientation"]) == 2
+    assert "--preset paper" in capsys.readouterr().err
