@@ -65,7 +65,7 @@ def _target(radius: float, kind: str, value: float | None) -> str:
 def run_case(src, tgt, radius: float, sampling: str, args) -> list[list[str]]:
     import isojax
 
-    config = isojax.MatchConfig(radius=radius, sampling=sampling, seed=args.seed)
+    config = isojax.MatchConfig.paper(radius=radius, sampling=sampling, seed=args.seed)
     label = f"r={radius:g} {sampling}"
     print(f"\n== {label} ==", flush=True)
     cold = bcold = None

@@ -45,7 +45,7 @@ def throughput(n_bases: int, batches, repeats: int) -> list[list[str]]:
     from isojax import pipeline
     from isojax.many import _Shapes, padded_items, stage_batch
 
-    config = isojax.MatchConfig(n_bases=n_bases)
+    config = isojax.MatchConfig.paper(n_bases=n_bases)
     geos = [isojax.MeshGeodesics(isojax.load_mesh(str(p))) for p in faust_paths()]
     ordered = [(a, b) for a in geos for b in geos if a is not b]
     book = _Shapes(ordered, config, 0, None)  # diameters, bases and rows of every shape, once
@@ -113,7 +113,7 @@ if args["compile_cache"]:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 t1 = time.perf_counter()
-res = isojax.match_many(pairs, isojax.MatchConfig(), cache_dir=args["cache"], workers=args["workers"],
+res = isojax.match_many(pairs, isojax.MatchConfig.paper(), cache_dir=args["cache"], workers=args["workers"],
                         progress=False, errors="return")
 t2 = time.perf_counter()
 bad = sum(not isinstance(r, isojax.MatchResult) for r in res)
@@ -148,15 +148,16 @@ def one_pair(repeats: int = 20) -> tuple[float, float]:
     import isojax
 
     a, b = (isojax.MeshGeodesics(isojax.load_mesh(str(p))) for p in faust_paths()[:2])
-    isojax.match(a, b)
-    isojax.match_many([(a, b)])
+    cfg = isojax.MatchConfig.paper()  # the batched path is the paper's stages
+    isojax.match(a, b, cfg)
+    isojax.match_many([(a, b)], cfg)
     t_one, t_many = [], []
     for _ in range(repeats):  # interleaved, so load changes hit both alike
         t = C.now()
-        isojax.match(a, b)
+        isojax.match(a, b, cfg)
         t_one.append(C.now() - t)
         t = C.now()
-        isojax.match_many([(a, b)])
+        isojax.match_many([(a, b)], cfg)
         t_many.append(C.now() - t)
     return C.median(t_one), C.median(t_many)
 

@@ -113,7 +113,7 @@ def calibrate_radius(src: Path, n: int, sampling: str, seed: int) -> float:
     import isojax
     from isojax.sampling import bases_for_count
 
-    cfg = isojax.MatchConfig()
+    cfg = isojax.MatchConfig.paper()
     b = bases_for_count(C.fresh_geodesics(src), n, rule=sampling, seed=seed, min_bases=cfg.k + 1)
     return float(b.radius)
 
@@ -144,7 +144,7 @@ def run_cell(pair: str, n_goal: int, args) -> dict:
 
     src, tgt = pair_files(pair, args.cache_dir)
     r = calibrate_radius(src, n_goal, args.sampling, args.seed)
-    config = isojax.MatchConfig(radius=r, sampling=args.sampling, seed=args.seed)
+    config = isojax.MatchConfig.paper(radius=r, sampling=args.sampling, seed=args.seed)
     print(f"\n== {pair} ({VERTICES[pair]} V), N = {n_goal}: r = {r:.5g} ==", flush=True)
     notes = []
     cold = bcold = None

@@ -106,7 +106,7 @@ def main(argv=None) -> int:
                 base = dict(dataset=ds, source=a.name, target=b.name, sampling=sampling, radius=args.radius,
                             seed=seed)
                 for method, flips in (("isojax", "paper"), ("isojax+orient", "orientation")):
-                    cfg = isojax.MatchConfig(radius=args.radius, sampling=sampling, seed=seed, flips=flips)
+                    cfg = isojax.MatchConfig.paper(radius=args.radius, sampling=sampling, seed=seed, flips=flips)
                     t = time.perf_counter()
                     r = isojax.match(src, tgt, cfg, ground_truth=gt)
                     el = time.perf_counter() - t

@@ -403,8 +403,8 @@ def _plot_princeton(curves, path: Path, title: str) -> None:
     for m, (t, f) in curves.items():
         ax.plot(t, f, label=m, lw=1.5, ls="--" if m == "ground-truth map" else "-")
     ax.set_xlabel("geodesic error / sqrt(target area)")
-    ax.set_ylabel("fraction of base matches")
-    ax.set_title(f"Princeton protocol (base vertices)\n{title}", fontsize=9)
+    ax.set_ylabel("fraction of matches")
+    ax.set_title(f"Princeton protocol (at the base vertices; 'dense': at every vertex)\n{title}", fontsize=9)
     ax.set_ylim(0, 1.01)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="lower right")
