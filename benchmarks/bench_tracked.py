@@ -20,7 +20,7 @@ import isojax
 DATA = Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 GROUPS = {
     "FAUST 5K": (DATA / "faust_5k_bcicp" / "vtx_5k", "tr_reg_{:03d}.off", (10, 11), [(0, 1), (2, 3), (4, 5)]),
-    "jump 16K": (DATA / "jump", "{}.obj", (1, 20), [(1, 40), (1, 80), (40, 80)]),
+    "jump 16K": (DATA / "jump", "{}.obj", (120, 200), [(1, 40), (1, 80), (40, 160)]),
 }
 
 

@@ -157,6 +157,7 @@ def test_evaluate_cli_writes_every_file(tmp_path):
         if r["method"] == "isojax":  # target vertices, not bases: below the floor of a base map, and dense
             assert r["d_ground"] < r["d_ground_floor"] and 0 < r["dense_mean"] < 0.05
             assert len(r["dense_errors"]) == 1000 and r["dense_within_005"] > 0.5
+            assert r["winner"] >= 0 and r["margin"] >= 0 and "runner_up" in r  # which hypothesis won, by how much
         else:
             assert r["d_ground_floor"] <= r["d_ground"] + 1e-9
         if r["method"].startswith("paper"):

@@ -136,7 +136,7 @@ def _records(pair: Pair, geo_src, geo_tgt, moved, results: dict, config: MatchCo
         rows.insert(0, _vertex_row(base, ctx, geo_src, geo_tgt, base_idx_src,
                                    geo_tgt.mesh.from_file_index(res.base_idx_tgt), gt,
                                    gt_sym, res.dense_map, method=method, seconds=res.timings.get("total", 0.0),
-                                   margin=(res.choice or {}).get("margin")))
+                                   **{k: (res.choice or {}).get(k) for k in ("winner", "runner_up", "margin")}))
     rows.append(_row(base, ctx, oracle_perm(ctx.G), method="ground-truth map", seconds=0.0))
     for name in peers:
         from .peers import run_peer
