@@ -437,6 +437,17 @@ def _run_chunks(ready, config: MatchConfig, truths, devices, batch_size: int, sh
             yield from _finish_chunk(*pending, config, truths, shared, errors)
 
 
+def _merged_timings(*parts: dict) -> dict:
+    """Stage times summed over ``parts`` (each part's own ``total`` left out), with their new ``total``."""
+    t: dict = {}
+    for part in parts:
+        for k, v in part.items():
+            if k != "total":
+                t[k] = t.get(k, 0.0) + v
+    t["total"] = sum(t.values())
+    return t
+
+
 def _run_tracked(ready, config: MatchConfig, truths, devices, shared: dict, errors: str):
     """The tracked method (`isojax.tracked`) of each pair, as `match` runs it, pairs spread over the devices in turn.
     The shapes' geodesic rows, bases and Laplacian spectra are computed once per shape and shared."""
@@ -451,12 +462,7 @@ def _run_tracked(ready, config: MatchConfig, truths, devices, shared: dict, erro
                 raise
             yield i, e
             continue
-        t = dict(shared)
-        for k, v in result.timings.items():
-            if k != "total":
-                t[k] = t.get(k, 0.0) + v
-        t["total"] = sum(t.values())
-        yield i, dataclasses.replace(result, timings=t)
+        yield i, dataclasses.replace(result, timings=_merged_timings(shared, result.timings))
 
 
 def stage_batch(padded: list, radii: list, config: MatchConfig, devices, stages=None) -> tuple:
@@ -594,13 +600,7 @@ def _finish_chunk(items, D, staged, tm: StageTimer, config: MatchConfig, truths,
                 raise
             yield i, e
             continue
-        t = dict(shared)
-        for part in (batch_share, own.totals()):
-            for k, v in part.items():
-                if k != "total":
-                    t[k] = t.get(k, 0.0) + v
-        t["total"] = sum(t.values())
-        yield i, dataclasses.replace(result, timings=t)
+        yield i, dataclasses.replace(result, timings=_merged_timings(shared, batch_share, own.totals()))
 
 
 def jax_block(tree) -> None:

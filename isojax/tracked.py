@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import hypotheses as hyp
+from .batch import pad, pad_pair
 from .config import MatchConfig
 from .cost import isometry_measures
 from .dense import (
@@ -58,18 +59,6 @@ _RIGIDITY_RADIUS, _SPECTRAL_K, _PROBES = 0.1, 40, 2000
 _EXACT_TOL = 1e-5  # two normalised distances agree exactly within this (float32 rounding of equal Dijkstra rows)
 
 
-def _pad_rows(A: np.ndarray, height: int, fill=0) -> np.ndarray:
-    out = np.full((height,) + A.shape[1:], fill, dtype=A.dtype)
-    out[: A.shape[0]] = A
-    return out
-
-
-def _pad_cols(A: np.ndarray, width: int, fill: float) -> np.ndarray:
-    out = np.full((A.shape[0], width), fill, dtype=A.dtype)
-    out[:, : A.shape[1]] = A
-    return out
-
-
 def track(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, tm) -> tuple[MatchResult, dict]:
     """The tracked method on two shapes whose coarse bases are sampled (`isojax.pipeline` does the loading and the
     sampling; ``tm`` is its `StageTimer`).
@@ -103,11 +92,11 @@ def track(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, tm) -> tuple[Matc
         lm_T, lm_mask = [], []
         for h in surv:
             p = hf.perm[h]
-            ok = _pad_rows(p >= 0, Pf, False)
+            ok = pad(p >= 0, (Pf,), bool, False)
             W = anchor_weights(DS, jnp.asarray(ok), _REFINE_SCALE)
             img = tgt_f[np.maximum(p, 0)]
             for _ in range(config.refine_rounds):
-                rows = _pad_rows(_pad_cols(geo_tgt.normalized_rows(img).astype(dt), Vtp, 1e3), Pf, 1e3)
+                rows = pad(geo_tgt.normalized_rows(img), (Pf, Vtp), dt, 1e3)
                 new = np.asarray(refine_vertices(jnp.asarray(rows), DS, W, jnp.asarray(ok)).img, np.int64)[:nf]
                 moved = np.where(ok[:nf], new, img)
                 if np.array_equal(moved, img):
@@ -117,17 +106,18 @@ def track(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, tm) -> tuple[Matc
             lm_mask.append(ok)
     with tm("dense"):  # trilateration from the refined matches, then ZoomOut near each image
         n_cand = candidate_count(S_rows, fine.radius, nvt, nv)
-        Sp = jnp.asarray(_pad_rows(_pad_cols(S_rows.astype(dt), Vsp, 10.0), Pf, 10.0))
-        img0 = [trilaterate(Sp, jnp.asarray(_pad_rows(_pad_cols(T.astype(dt), Vtp, 1e3), Pf, 1e3)),
+        Sp = jnp.asarray(pad(S_rows, (Pf, Vsp), dt, 10.0))
+        img0 = [trilaterate(Sp, jnp.asarray(pad(T, (Pf, Vtp), dt, 1e3)),
                             jnp.asarray(m), DS, k=_TRI_K, n_cand=n_cand, eps=_TRI_EPS)[0]
                 for T, m in zip(lm_T, lm_mask, strict=True)]
-        nbrs = jnp.asarray(_pad_rows(target_neighborhoods(geo_tgt.mesh.vertices, _N_NB), Vtp, 0))
+        nb = target_neighborhoods(geo_tgt.mesh.vertices, _N_NB)
+        nbrs = jnp.asarray(pad(nb, (Vtp, nb.shape[1])))
         rng = np.random.default_rng(config.seed)
         sub = np.arange(nv) if _N_SUB >= nv else np.sort(rng.choice(nv, _N_SUB, replace=False))
-        sub = jnp.asarray(_pad_rows(sub, min(_N_SUB, Vsp), int(sub[0])))  # a static length; repeats are harmless
-        phi_s = jnp.asarray(_pad_rows(spec_s.evecs.astype(dt), Vsp, 0.0))
-        mass_s = jnp.asarray(_pad_rows(spec_s.mass.astype(dt), Vsp, 0.0))
-        phi_t = jnp.asarray(_pad_rows(spec_t.evecs.astype(dt), Vtp, 0.0))
+        sub = jnp.asarray(pad(sub, (min(_N_SUB, Vsp),), fill=int(sub[0])))  # a static length; repeats are harmless
+        phi_s = jnp.asarray(pad(spec_s.evecs, (Vsp, spec_s.evecs.shape[1]), dt))
+        mass_s = jnp.asarray(pad(spec_s.mass, (Vsp,), dt))
+        phi_t = jnp.asarray(pad(spec_t.evecs, (Vtp, spec_t.evecs.shape[1]), dt))
         out = [zoomout_local(phi_s, mass_s, phi_t, nbrs, i0, sub, k_init=_ZOOMOUT[0], k_final=_ZOOMOUT[1],
                              step=_ZOOMOUT[2]) for i0 in img0]
         dense_all = [np.asarray(o[0], dtype=np.int64)[:nv] for o in out]
@@ -181,14 +171,14 @@ def _snap_exact(geo_tgt, dense, src_f, Sp, DS, mask, Vtp: int, Pf: int, nf: int,
         pairs = m[:, None] & m[None, :] & ~np.eye(nf, dtype=bool)
         if agree[pairs].mean() < 0.25:
             return dense
-        R = jnp.asarray(_pad_rows(_pad_cols(rows.astype(dt), Vtp, 1e3), Pf, 1e3))
+        R = jnp.asarray(pad(rows, (Pf, Vtp), dt, 1e3))
         best, votes, now = (np.asarray(x) for x in exact_votes(R, DS, jnp.asarray(mask), _EXACT_TOL))
         move = (votes[:nf] >= 0.5 * (m.sum() - 1)) & (votes[:nf] > now[:nf])
         if not move.any():
             break
         img = np.where(move, best[:nf].astype(np.int64), img)
-    T_lm = jnp.asarray(_pad_rows(_pad_cols(geo_tgt.normalized_rows(img).astype(dt), Vtp, 1e3), Pf, 1e3))
-    out = exact_dense(Sp, T_lm, jnp.asarray(mask), DS, jnp.asarray(_pad_rows(dense, Sp.shape[1], 0), jnp.int32),
+    T_lm = jnp.asarray(pad(geo_tgt.normalized_rows(img), (Pf, Vtp), dt, 1e3))
+    out = exact_dense(Sp, T_lm, jnp.asarray(mask), DS, jnp.asarray(pad(dense, (Sp.shape[1],)), jnp.int32),
                       k=_TRI_K, n_cand=n_cand, tol=_EXACT_TOL)
     return np.asarray(out, dtype=np.int64)[: len(dense)]
 
@@ -206,7 +196,7 @@ def _evidence(geo_src, geo_tgt, spec_s, spec_t, S_rows, phi_s, mass_s, phi_t, de
     a_s = spec_s.mass / spec_s.mass.sum()
     out = []
     for d, C in zip(dense_all, C_all, strict=True):
-        img = jnp.asarray(_pad_rows(d, phi_s.shape[0], 0), jnp.int32)
+        img = jnp.asarray(pad(d, (phi_s.shape[0],)), jnp.int32)
         comm = np.linalg.norm(lam_s[:, None] * C - C * lam_t[None, :]) / max(np.linalg.norm(C), 1e-300) / lam_s[-1]
         out.append(dict(spectral=float(spectral_residual(phi_s, mass_s, phi_t, img, k=_SPECTRAL_K)),
                         commutativity=float(comm),
@@ -224,8 +214,6 @@ def _result(geo_src, geo_tgt, coarse, hc, hf, orient, surv, sign_scores, report,
     img = dense[src]
     n = len(src)
     D_img = geo_tgt.pairwise(img)
-    from .batch import pad_pair
-
     y = pad_pair(coarse.D_src, D_img)
     p = np.full(y.size, -1, dtype=np.int32)
     p[:n] = np.arange(n)
