@@ -291,11 +291,11 @@ def _cmd_match(args: argparse.Namespace) -> int:
         _check_dense(args, config)
         export = _export_paths(args)
         result = isojax.match(geo_src, geo_tgt, config, ground_truth=gt)
-        d = result.to_dict(dense=args.dense)
         # match() saw loaded meshes, so its "load" stage is ~0; add the loading done above.
-        d["timings"]["load"] = d["timings"].get("load", 0.0) + t_load
-        d["timings"]["total"] = d["timings"].get("total", 0.0) + t_load
-        d = {"source": args.source, "target": args.target, **d}
+        t = dict(result.timings)
+        t["load"], t["total"] = t.get("load", 0.0) + t_load, t.get("total", 0.0) + t_load
+        result = dataclasses.replace(result, timings=t, labels={"source": args.source, "target": args.target})
+        d = result.to_dict(dense=args.dense)
         if export is not None:
             _export(result, geo_src.mesh, geo_tgt.mesh, export)
         out.write(d)
@@ -361,12 +361,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
             _export(result, load_mesh((pair.source_vertices, pair.faces), name="demo source"),
                     load_mesh((pair.target_vertices, pair.faces), name="demo target"), export)
-        d = {
-            "source": "demo (rest pose)",
-            "target": "demo (walk pose)",
-            "description": pair.description,
-            **result.to_dict(),
-        }
+        result = dataclasses.replace(result, labels={"source": "demo (rest pose)", "target": "demo (walk pose)",
+                                                     "description": pair.description})
+        d = result.to_dict()
         out.write(d)
     print(f"demo: {pair.description} (generated in {t_make:.1f} s)")
     print(format_summary(d))

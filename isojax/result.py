@@ -7,6 +7,7 @@ the paper's Table 1 does, through `in_units_of_r`; `load_result` reads a report 
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 from pathlib import Path
@@ -44,10 +45,45 @@ def _scale(d, factor: float):
     return out
 
 
-def in_units_of_r(d: dict, radius: float) -> dict:
+def in_units_of_r(d: dict, radius: float, read: dict | None = None) -> dict:
     """A copy of ``d`` with every distance (keys in `DISTANCE_KEYS`, with or without ``_initial``, also inside lists
-    of dicts) divided by the patch radius: normalised distances -> units of r."""
-    return _scale(d, 1.0 / float(radius))
+    of dicts) divided by the patch radius: normalised distances -> units of r.
+
+    ``read``: the report ``d`` was read from (`load_result`), if any. Dividing a value read as ``y`` and stored as
+    ``y * r`` by r does not always give ``y`` back in floating point; so a value that is still exactly ``y * r`` is
+    written as the ``y`` it was read as, and a report read back and written again is the same file, digit for digit.
+    """
+    r = float(radius)
+    out = {}
+    for k, v in d.items():
+        was = read.get(k) if isinstance(read, dict) else None
+        if isinstance(v, list) and v and isinstance(v[0], dict):
+            was = was if isinstance(was, list) and len(was) == len(v) else [None] * len(v)
+            out[k] = [in_units_of_r(x, r, w) for x, w in zip(v, was, strict=True)]
+        elif _is_distance(k) and v is not None:
+            out[k] = _units(v, r, was)
+        else:
+            out[k] = v
+    return out
+
+
+def _units(v, r: float, was):
+    """A normalised distance (or array of them) in units of r; where ``was * r`` equals it exactly, ``was``."""
+    if isinstance(v, (list, tuple, np.ndarray)):
+        a = np.asarray(v, dtype=np.float64)
+        new = a / r
+        if was is not None:
+            try:
+                w = np.asarray(was, dtype=np.float64)
+            except (TypeError, ValueError):
+                w = None
+            if w is not None and w.shape == a.shape:
+                new = np.where(w * r == a, w, new)
+        return new.tolist()
+    x = float(v)
+    if isinstance(was, (int, float)) and not isinstance(was, bool) and float(was) * r == x:
+        return float(was)
+    return x / r
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -81,6 +117,9 @@ class MatchResult:
         vertex dropped with ``largest_component``); None for the paper's method, which maps bases only.
       choice: the tracked method's choice among its hypotheses (`isojax.hypotheses.ChoiceReport.to_dict`: winner,
         runner_up, margin, scores, terms, survivors); None for the paper's method.
+      labels: what the report names the inputs by (``source``, ``target``, the demo's ``description``), or None.
+      report: the report this result was read from (`load_result`), else None: `to_dict` writes an unchanged
+        distance as it was read, so a report read back and written again is the same file.
 
     With the tracked method (the default), ``base_idx_tgt[i]`` is the target vertex that source base i maps to and
     ``perm`` is the identity; ``d_iso_initial`` is the winning hypothesis's D_iso at the coarse level (base to base)
@@ -112,6 +151,8 @@ class MatchResult:
     config: MatchConfig
     dense_map: np.ndarray | None = None
     choice: dict | None = None
+    labels: dict | None = None
+    report: dict | None = dataclasses.field(default=None, repr=False)
 
     @property
     def matches(self) -> np.ndarray:
@@ -133,6 +174,7 @@ class MatchResult:
         """The JSON report (what ``isojax match -o OUT.json`` writes), distances in units of r; see README.md.
         ``dense=True`` (CLI: ``--dense``) adds ``dense_map`` (a list of ints; needs the tracked method)."""
         d = {
+            **(self.labels or {}),
             "base_idx_src": self.base_idx_src,
             "base_idx_tgt": self.base_idx_tgt,
             "matches": self.matches,
@@ -164,14 +206,15 @@ class MatchResult:
             "timings": self.timings,
         }
         return in_units_of_r({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()},
-                             self.radius)
+                             self.radius, self.report)
 
     @classmethod
     def from_dict(cls, d: dict) -> MatchResult:
-        """The inverse of `to_dict` (base distance matrices are not in the report: ``D_src``/``D_tgt`` are None)."""
+        """The inverse of `to_dict` (base distance matrices are not in the report: ``D_src``/``D_tgt`` are None):
+        ``to_dict(dense=...)`` of the result gives ``d`` back, key for key and digit for digit."""
+        report = copy.deepcopy(d)
         d = _scale(d, float(d["radius"]))
-        gt_keys = [k for k in d if k not in _REPORT_KEYS and k not in ("source", "target", "description", "choice",
-                                                                         "dense_map")]
+        gt_keys = [k for k in d if k not in _REPORT_KEYS and k not in _LABEL_KEYS + ("choice", "dense_map")]
         config = dict(d["config"])
         if "curvature_weights" in config:
             config["curvature_weights"] = tuple(config["curvature_weights"])
@@ -187,7 +230,12 @@ class MatchResult:
             candidates=d["candidates"], chosen=int(d["chosen"]),
             ground_truth={k: d[k] for k in gt_keys} or None, timings=d["timings"], D_src=None, D_tgt=None,
             config=MatchConfig(**config),
-            dense_map=None if d.get("dense_map") is None else arr(d["dense_map"], np.int64), choice=d.get("choice"))
+            dense_map=None if d.get("dense_map") is None else arr(d["dense_map"], np.int64), choice=d.get("choice"),
+            labels={k: d[k] for k in _LABEL_KEYS if k in d} or None, report=report)
+
+
+#: Keys of a report that name its inputs rather than describe the result (`MatchResult.labels`).
+_LABEL_KEYS = ("source", "target", "description")
 
 
 _REPORT_KEYS = frozenset({

@@ -210,6 +210,10 @@ def test_match_identity(files, tmp_path, capsys, src, tgt):
     assert d["source"] == str(files[src]) and d["target"] == str(files[tgt])
     assert f"{d['d_iso_initial']:.3f} -> {d['d_iso']:.3f}" in out and "D_ground" in out and "floor" in out
     assert err == ""
+    # The report read back and written again is the same file, labels and timings included.
+    from isojax._files import json_text
+
+    assert json_text(isojax.load_result(out_path).to_dict()) == out_path.read_text()
 
 
 def test_match_map_txt(pair, files, tmp_path, capsys):

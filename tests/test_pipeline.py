@@ -112,10 +112,8 @@ def test_a_report_reads_back_into_the_same_result(tmp_path, demo):
         assert getattr(back, name) == pytest.approx(getattr(res, name), rel=1e-12)
     assert back.config == res.config and back.ground_truth["d_ground"] == pytest.approx(res.ground_truth["d_ground"])
     np.testing.assert_array_equal(back.matches, res.matches)
-    a, b = res.to_dict(), back.to_dict()
-    assert a.keys() == b.keys()
-    for key in ("d_iso", "d_ground", "d_ground_floor", "candidates", "matches", "n_shared_targets"):
-        assert json.dumps(a[key]) == json.dumps(b[key]), key
+    # Written again, the report is the same file, digit for digit (tests/test_result.py checks many more values).
+    assert json_text(back.to_dict()) == path.read_text()
     (tmp_path / "bad.json").write_text("{}")
     with pytest.raises(isojax.IsojaxError, match="not an isojax match report"):
         isojax.load_result(tmp_path / "bad.json")
