@@ -57,7 +57,7 @@ def throughput(n_bases: int, batches, repeats: int) -> list[list[str]]:
         items = [ready[j % len(ready)] for j in range(B)]
         groups: dict = {}  # by bucket, as match_many groups them
         for x in items:
-            groups.setdefault(isojax.batch.bucket_size(max(x[3].n, x[4].n)), []).append(x)
+            groups.setdefault(isojax.stages.batch.bucket_size(max(x[3].n, x[4].n)), []).append(x)
         chunks = [(padded_items(g, P, config)[1], [x[3].radius for x in g]) for P, g in groups.items()]
         P = "/".join(str(P) for P in sorted(groups))
 

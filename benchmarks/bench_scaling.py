@@ -111,7 +111,7 @@ def pair_files(name: str, cache: Path) -> tuple[Path, Path]:
 
 def calibrate_radius(src: Path, n: int, sampling: str, seed: int) -> float:
     import isojax
-    from isojax.sampling import bases_for_count
+    from isojax.geometry.sampling import bases_for_count
 
     cfg = isojax.MatchConfig.paper()
     b = bases_for_count(C.fresh_geodesics(src), n, rule=sampling, seed=seed, min_bases=cfg.k + 1)

@@ -35,11 +35,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import DATA, command_line, machine_line  # noqa: E402
 
 import isojax  # noqa: E402
-from isojax.assignment import linear_assignment  # noqa: E402
+from isojax.stages.assignment import linear_assignment  # noqa: E402
 from isojax.eval.groundtruth import identity_map, truth_distances  # noqa: E402
 from isojax.eval.peers import ott_gromov_wasserstein, run_peer  # noqa: E402
 from isojax.eval.protocol import shuffle_and_move  # noqa: E402
-from isojax.greedy import greedy  # noqa: E402
+from isojax.stages.greedy import greedy  # noqa: E402
 from isojax.soft import soft_match, spectral_cost, tensor_product  # noqa: E402
 
 BUCKET = 16

@@ -24,8 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import baseline_numpy  # noqa: E402
 
 import isojax  # noqa: E402
-from isojax.assignment import linear_assignment  # noqa: E402
-from isojax.batch import pad_pair, refine_stage, spectral_stage  # noqa: E402
+from isojax.stages.assignment import linear_assignment  # noqa: E402
+from isojax.stages.batch import pad_pair, refine_stage, spectral_stage  # noqa: E402
 from isojax.eval.groundtruth import identity_map  # noqa: E402
 from isojax.eval.protocol import shuffle_and_move  # noqa: E402
 

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import threading
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 
-__all__ = ["StageTimer", "compile_seconds", "stage_listener"]
+__all__ = ["StageTimer", "compile_seconds", "stage_listener", "no_timer", "merge_timings"]
 
 _COMPILE_EVENTS = (
     "/jax/core/compile/jaxpr_trace_duration",
@@ -99,3 +99,19 @@ class StageTimer:
     def totals(self) -> dict:
         """The stage times and their ``"total"``."""
         return dict(self.t, total=sum(self.t.values()))
+
+
+def no_timer(name: str):
+    """A stand-in for a `StageTimer` that times nothing: ``with no_timer("stage"): ...``."""
+    return nullcontext()
+
+
+def merge_timings(*parts: dict) -> dict:
+    """Stage times summed over ``parts`` (each part's own ``total`` left out), with their new ``total``."""
+    t: dict = {}
+    for part in parts:
+        for k, v in part.items():
+            if k != "total":
+                t[k] = t.get(k, 0.0) + v
+    t["total"] = sum(t.values())
+    return t

@@ -1,7 +1,9 @@
 """The one frozen options object of the pipeline: the tracked method by default, the paper's as a preset.
 
-`MatchConfig` is read by every stage of `isojax.match`; the CLI builds one from its flags. `MatchConfig.paper()` (CLI:
-``--preset paper``) is the paper's method exactly.
+`MatchConfig` holds everything that changes a map, and is written into every report; the CLI builds one from its
+flags. `MatchConfig.paper()` (CLI: ``--preset paper``) is the paper's method exactly. The tracked method's own knobs
+are one nested `TrackedOptions` (its choice weights a nested `ChoiceWeights`). Kernels get their options once, as the
+small static NamedTuples `SpectralOptions` and `GreedyOptions`, and every random draw takes its seed from `Seeds`.
 """
 
 from __future__ import annotations
@@ -10,11 +12,11 @@ import dataclasses
 import math
 import numbers
 import typing
-from typing import Literal
+from typing import Literal, NamedTuple
 
 from .errors import ConfigError
 
-__all__ = ["MatchConfig"]
+__all__ = ["MatchConfig", "TrackedOptions", "ChoiceWeights", "SpectralOptions", "GreedyOptions", "Seeds"]
 
 Sampling = Literal["random", "lowest", "fps"]
 AssignmentCost = Literal["l2", "l2+curvature"]
@@ -24,136 +26,6 @@ Moves = Literal["paper", "swap"]
 Flips = Literal["paper", "orientation"]
 Soft = Literal["off", "initial", "refine"]
 Method = Literal["tracked", "paper"]
-
-#: Fields that only the paper's method reads; a tracked config refuses a non-default value for them.
-_PAPER_ONLY = {"flips": "paper", "flip_candidates": 4, "soft": "off", "assignment_cost": "l2",
-               "assignment_solver": "scipy"}
-
-
-@dataclasses.dataclass(frozen=True)
-class MatchConfig:
-    """Options of `isojax.match`.
-
-    The default ``method="tracked"`` (`isojax.tracked`) goes beyond the paper: the paper's stages produce
-    ``hypotheses`` candidate maps (the lowest-L sign patterns), tracked to a finer level, pruned by orientation, each
-    refined to vertices and extended to a dense map, and the choice among them is made there; every source vertex
-    gets an image (`MatchResult.dense_map`). `MatchConfig.paper()` (``method="paper"``) is the paper's method
-    exactly (Sec. 3-5, K = 6, r = 0.1, L2 cost, sequential greedy), with the next base drawn at random among the
-    unmarked vertices (seeded): the paper picks it "arbitrarily"; ``sampling="lowest"`` is its reproducible reading
-    that depends on the vertex order.
-
-    Attributes:
-      method: ``"tracked"`` (the default) or ``"paper"``. ``flips``, ``flip_candidates``, ``soft``,
-        ``assignment_cost`` and ``assignment_solver`` are options of the paper's method only.
-      hypotheses: M, the candidate maps the tracked method builds at the coarse level (the lowest-L sign patterns;
-        min(M, 2^k) of them).
-      survivors: at most this many hypotheses reach the dense level and the final choice.
-      refine_rounds: rounds of vertex-level refinement of each survivor's fine matches (0: none), each with fresh
-        Dijkstra rows from the moved images.
-      radius: patch radius r as a fraction of the shape's maximum geodesic distance (Sec. 3; the paper: about 0.1,
-        giving about 50 bases on a human). Ignored when ``n_bases`` is set.
-      n_bases: alternative to ``radius``: search the radius that gives about this many bases on the source; the
-        target is then sampled with the same radius, as the paper does.
-      sampling: rule for the next base among the unmarked vertices: ``"random"`` (seeded, the default), ``"lowest"``
-        (lowest vertex index: the paper's reproducible protocol) or ``"fps"`` (farthest from the bases chosen so far).
-      seed: seed of the random sampling rule (the target uses ``seed + 1`` so both shapes are sampled independently).
-      k: dimension K of the spectral domain (Sec. 4; the paper: 6). 2^K sign patterns are searched.
-      sigma: width of the Gaussian geodesic affinity exp(-d^2 / (2 sigma^2)) on normalised distances (the paper: 1).
-      assignment_cost: the initial matching's edge weights: ``"l2"`` (the paper's L2 in the spectral domain) or
-        ``"l2+curvature"`` (w1 L2 + w2 kappa, Sec. 7). (D_iso, the isometry cost the greedy minimises, is not an
-        option.)
-      curvature_weights: (w1, w2) for ``"l2+curvature"`` (the paper: 0.5, 0.5).
-      assignment_solver: ``"scipy"`` (`scipy.optimize.linear_sum_assignment`) or ``"jax"`` (optax's jit-able
-        Hungarian); both give the same matching.
-      greedy: ``"sequential"`` (the paper's traversal), ``"batched"`` (all proposals at once, a conflict-free subset
-        accepted per round) or ``"off"``.
-      moves: ``"paper"``: exactly the pseudocode of Sec. 5.2 (s_i takes t_c if that lowers v_iso, then s_i^+ takes
-        t_j if that lowers its v_iso; if the second test fails, two sources share t_c). ``"swap"``: the same
-        candidate, but s_i and s_i^+ exchange targets only if the exchange as a whole lowers D_iso, so the map stays
-        injective.
-      flips: ``"paper"``: the sign pattern with the lowest L is used (Sec. 4). ``"orientation"``: the
-        ``flip_candidates`` lowest-L patterns are each taken through assignment and greedy, and the first (lowest L)
-        whose map keeps the surface's orientation is kept: a left/right mirror flip reverses it.
-      flip_candidates: how many sign patterns ``"orientation"`` tries.
-      soft: the differentiable soft-isometry solver (`isojax.soft`) in the pipeline: ``"off"`` (the paper),
-        ``"initial"`` (each candidate's initial map is `isojax.soft.soft_match` started from its spectral cost,
-        instead of the Hungarian; the greedy follows) or ``"refine"`` (after the greedy, each candidate's map is
-        refined by `isojax.soft.soft_refine` and polished by the greedy again; the better of the two maps by D_iso
-        is kept, so the refiner never makes a map worse).
-      neighbor_factor: base neighbors eta(b) are the other bases within ``neighbor_factor * r`` (2: patches touch);
-        see `neighbor_cutoff`.
-      max_neighbors: at most this many nearest neighbors per base are kept (a static array size).
-      max_ties: at most this many most-voted candidates are compared by v_iso when votes tie.
-      max_sweeps: cap on greedy sweeps (rounds in batched mode). The paper never needed more than 7.
-      tol: a move is accepted only if it lowers v_iso by more than this (normalised distance units).
-      sign_chunk: sign patterns scored at once; bounds the memory of the sign-flip search (chunk x n x m floats).
-      largest_component: keep the largest connected component of a mesh instead of rejecting it.
-      allow_nonmanifold: proceed (with a warning) on meshes with non-manifold edges.
-    """
-
-    method: Method = "tracked"
-    hypotheses: int = 16
-    survivors: int = 4
-    refine_rounds: int = 2
-    radius: float = 0.1
-    n_bases: int | None = None
-    sampling: Sampling = "random"
-    seed: int = 0
-    k: int = 6
-    sigma: float = 1.0
-    assignment_cost: AssignmentCost = "l2"
-    curvature_weights: tuple[float, float] = (0.5, 0.5)
-    assignment_solver: AssignmentSolver = "scipy"
-    greedy: Greedy = "sequential"
-    moves: Moves = "paper"
-    flips: Flips = "paper"
-    flip_candidates: int = 4
-    soft: Soft = "off"
-    neighbor_factor: float = 2.0
-    max_neighbors: int = 24
-    max_ties: int = 8
-    max_sweeps: int = 20
-    tol: float = 1e-7
-    sign_chunk: int = 8
-    largest_component: bool = False
-    allow_nonmanifold: bool = False
-
-    def __post_init__(self):
-        # Every field is checked against its rule in _RULES (its type, finiteness and range) and stored normalised (a
-        # Python float, int, bool, str or tuple), so a bad value fails here, in one line, not deep in a stage.
-        missing = [f.name for f in dataclasses.fields(self) if f.name not in _RULES]
-        if missing:
-            raise TypeError(f"MatchConfig fields without a validation rule in isojax.config._RULES: {missing}")
-        for f in dataclasses.fields(self):
-            object.__setattr__(self, f.name, _RULES[f.name](f.name, getattr(self, f.name)))
-        if self.flip_candidates > 2**self.k:
-            raise ConfigError(f"flip_candidates={self.flip_candidates}: must be at most 2^k = {2**self.k} "
-                              f"(k={self.k}); there are only 2^k sign patterns to try")
-        if self.method == "tracked":
-            for name, default in _PAPER_ONLY.items():
-                if getattr(self, name) != default:
-                    raise ConfigError(f"{name}={getattr(self, name)!r} is an option of the paper's method; use "
-                                      f"MatchConfig.paper({name}={getattr(self, name)!r}) (CLI: --preset paper), or "
-                                      "leave it out: the tracked method resolves flips by its own hypotheses")
-
-    def replace(self, **changes) -> MatchConfig:
-        """A copy with some fields changed (validated again)."""
-        return dataclasses.replace(self, **changes)
-
-    @property
-    def n_candidates(self) -> int:
-        """M, how many sign patterns are taken through assignment and greedy: 1 for the paper's flips."""
-        return 1 if self.flips == "paper" else min(self.flip_candidates, 2**self.k)
-
-    def neighbor_cutoff(self, radius: float) -> float:
-        """The base-neighbor radius for patch radius ``radius``: ``neighbor_factor * radius`` (normalised)."""
-        return float(self.neighbor_factor) * float(radius)
-
-    @classmethod
-    def paper(cls, **changes) -> MatchConfig:
-        """The paper's method exactly (Sec. 3-5), with optional changes (e.g. ``radius=0.05``)."""
-        return cls(**{"method": "paper", **changes})
-
 
 # ---------------------------------------------------------------------------------------------------------------------
 # Validation: one rule per field. A rule is called with (name, value) and returns the normalised value or raises a
@@ -250,11 +122,362 @@ def _weights(name, value):
     return tuple(w)
 
 
-_RULES = {
-    "method": _choice(Method),
+def _nested(cls, example: str):
+    """A nested options object: an instance of ``cls``, or a dict of its fields (as a report stores it)."""
+    def rule(name, value):
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, dict):
+            unknown = sorted(set(value) - {f.name for f in dataclasses.fields(cls)})
+            if unknown:
+                _fail(name, value, f"unknown option(s) {', '.join(unknown)}", f"pass {example}")
+            return cls(**value)
+        _fail(name, value, f"must be a {cls.__name__}", f"pass {example}")
+
+    return rule
+
+
+def _ints(n: int, lo: int, why: str):
+    def rule(name, value):
+        if isinstance(value, (str, bytes)) or not hasattr(value, "__len__") or len(value) != n:
+            _fail(name, value, f"must be {n} whole numbers", why)
+        return tuple(_int(lo, why=why)(name, v) for v in value)
+
+    return rule
+
+
+def _schedule(name, value):
+    why = "ZoomOut's (k_init, k_final, step), e.g. (10, 80, 5)"
+    k_init, k_final, step = _ints(3, 1, why)(name, value)
+    if k_init > k_final:
+        _fail(name, value, "k_init is above k_final", why)
+    return k_init, k_final, step
+
+
+class SpectralOptions(NamedTuple):
+    """The static options of `isojax.stages.batch.spectral_stage` (``spectral_stage(..., **opts._asdict())``)."""
+
+    k: int
+    sigma: float
+    n_candidates: int
+    chunk: int
+    weights: tuple[float, float]
+
+
+class GreedyOptions(NamedTuple):
+    """The options of `isojax.stages.batch.refine_stage` and `isojax.stages.greedy.greedy` besides the cutoff."""
+
+    tol: float
+    mode: str
+    moves: str
+    max_sweeps: int
+    max_neighbors: int
+    max_ties: int
+
+
+class Seeds(NamedTuple):
+    """Every seed a match uses, derived from ``MatchConfig.seed`` in this one place (the offsets keep each draw
+    independent of the others: both shapes are sampled on their own, as the paper samples them).
+
+    Attributes:
+      source, target: the coarse bases of each shape (Sec. 3).
+      fine_source, fine_target: the tracked method's fine bases (r / 2).
+      subsample: the source vertices ZoomOut's iterations search.
+      probes: the source vertices the local-rigidity evidence is measured at.
+    """
+
+    source: int
+    target: int
+    fine_source: int
+    fine_target: int
+    subsample: int
+    probes: int
+
+    @classmethod
+    def from_seed(cls, seed: int) -> Seeds:
+        return cls(source=seed, target=seed + 1, fine_source=seed + 100, fine_target=seed + 101, subsample=seed,
+                   probes=seed + 7)
+
+
+@dataclasses.dataclass(frozen=True)
+class ChoiceWeights:
+    """How the dense-level evidence is combined in the tracked method's choice among hypotheses: the weight of each
+    term's relative excess over the best survivor (`isojax.tracked.choice.choose`; 0 leaves a term out)."""
+
+    spectral: float = 1.0
+    commutativity: float = 1.0
+    rigidity: float = 1.0
+    wks: float = 1.0
+    curvature: float = 1.0
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, _real(0.0, why="a non-negative weight of an evidence term")(
+                f"weights.{f.name}", getattr(self, f.name)))
+        if not any(dataclasses.astuple(self)):
+            raise ConfigError("weights: every weight is 0; give at least one evidence term a positive weight")
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class TrackedOptions:
+    """The knobs of the tracked (default) method, `isojax.tracked`. Lengths are in units of the coarse patch radius
+    r; counts of vertices are counts of the source mesh's vertices.
+
+    Attributes:
+      hypotheses: M, the candidate maps built at the coarse level (the lowest-L sign patterns; min(M, 2^k) of them).
+      survivors: at most this many hypotheses reach the dense level and the final choice.
+      refine_rounds: rounds of vertex-level refinement of each survivor's fine matches (0: none), each with fresh
+        Dijkstra rows from the moved images.
+      fine_factor: the fine level's radius, a fraction of r (r / 2).
+      min_fine_bases: the fewest bases the fine sampling accepts.
+      min_orientation: fine-level orientation agreement below which a hypothesis is a mirror and is dropped.
+      same_factor: two hypotheses whose fine images lie within this many r of each other on average are one.
+      refine_scale: anchor weights exp(-d / (refine_scale r)) of the vertex refinement.
+      trilateration_k: landmarks per vertex in the trilateration; trilateration_eps: its weights' offset (r).
+      candidate_factor: trilateration candidates: the target vertices within about this many fine radii.
+      n_eigenpairs: Laplace-Beltrami eigenpairs of each shape.
+      zoomout: ZoomOut's schedule (k_init, k_final, step).
+      zoomout_neighbors: target vertices (nearest in 3D) searched around each current image.
+      zoomout_subsample: source vertices searched during ZoomOut's iterations (every vertex at the end).
+      spectral_k: eigenfunctions of the spectral-residual evidence.
+      rigidity_radius: neighbourhood radius of the local-rigidity evidence (r); probes: vertices it is measured at.
+      wks_energies: energies of the wave kernel signature evidence.
+      weights: `ChoiceWeights`, the evidence's weights in the choice.
+      exact_isometry: detect an exact isometry (a shape against a relabelled, moved copy of itself) and snap the
+        map to it (`MatchResult.tracked.exact_isometry` says whether it fired); a pair that is not one is unchanged.
+      exact_tol: two normalised distances agree exactly within this (float32 rounding of equal Dijkstra rows).
+    """
+
+    hypotheses: int = 16
+    survivors: int = 4
+    refine_rounds: int = 2
+    fine_factor: float = 0.5
+    min_fine_bases: int = 7
+    min_orientation: float = 0.5
+    same_factor: float = 0.25
+    refine_scale: float = 1.5
+    trilateration_k: int = 12
+    trilateration_eps: float = 0.2
+    candidate_factor: float = 1.5
+    n_eigenpairs: int = 80
+    zoomout: tuple[int, int, int] = (10, 80, 5)
+    zoomout_neighbors: int = 128
+    zoomout_subsample: int = 2000
+    spectral_k: int = 40
+    rigidity_radius: float = 1.0
+    probes: int = 2000
+    wks_energies: int = 32
+    weights: ChoiceWeights = ChoiceWeights()
+    exact_isometry: bool = True
+    exact_tol: float = 1e-5
+
+    def __post_init__(self):
+        missing = [f.name for f in dataclasses.fields(self) if f.name not in _TRACKED_RULES]
+        if missing:
+            raise TypeError(f"TrackedOptions fields without a rule in isojax.config._TRACKED_RULES: {missing}")
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, _TRACKED_RULES[f.name](f"tracked.{f.name}", getattr(self, f.name)))
+        k_init, k_final, _ = self.zoomout
+        if k_final > self.n_eigenpairs or self.spectral_k > self.n_eigenpairs:
+            raise ConfigError(f"tracked.zoomout={self.zoomout}, spectral_k={self.spectral_k}: need at most "
+                              f"n_eigenpairs={self.n_eigenpairs} eigenfunctions; raise n_eigenpairs or lower them")
+
+    def replace(self, **changes) -> TrackedOptions:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+_TRACKED_RULES = {
     "hypotheses": _int(1, why="how many candidate maps the tracked method builds (default 16, at most 2^k)"),
     "survivors": _int(1, why="how many hypotheses reach the dense level (default 4)"),
     "refine_rounds": _int(0, 10, why="rounds of vertex-level refinement (default 2; 0: none)"),
+    "fine_factor": _real(0.0, 1.0, lo_open=True, hi_open=True, why="the fine radius as a fraction of r (default 0.5)"),
+    "min_fine_bases": _int(3, why="the fewest fine bases (default 7)"),
+    "min_orientation": _real(0.0, 1.0, why="an orientation agreement (default 0.5)"),
+    "same_factor": _real(0.0, why="a distance in units of r (default 0.25)"),
+    "refine_scale": _real(0.0, lo_open=True, why="a distance in units of r (default 1.5)"),
+    "trilateration_k": _int(1, why="landmarks per vertex (default 12)"),
+    "trilateration_eps": _real(0.0, lo_open=True, why="a distance in units of r (default 0.2)"),
+    "candidate_factor": _real(0.0, lo_open=True, why="a multiple of the fine radius (default 1.5)"),
+    "n_eigenpairs": _int(2, why="Laplace-Beltrami eigenpairs (default 80)"),
+    "zoomout": _schedule,
+    "zoomout_neighbors": _int(1, why="target vertices searched per image (default 128)"),
+    "zoomout_subsample": _int(1, why="source vertices searched during ZoomOut's iterations (default 2000)"),
+    "spectral_k": _int(1, why="eigenfunctions of the spectral residual (default 40)"),
+    "rigidity_radius": _real(0.0, lo_open=True, why="a distance in units of r (default 1)"),
+    "probes": _int(1, why="vertices the rigidity is measured at (default 2000)"),
+    "wks_energies": _int(2, why="energies of the wave kernel signature (default 32)"),
+    "weights": _nested(ChoiceWeights, "ChoiceWeights(spectral=1.0, ...) or a dict of weights"),
+    "exact_isometry": _flag,
+    "exact_tol": _real(0.0, why="a normalised distance (default 1e-5)"),
+}
+
+
+#: Fields that only the paper's method reads; a tracked config refuses a non-default value for them.
+_PAPER_ONLY = {"flips": "paper", "flip_candidates": 4, "soft": "off", "assignment_cost": "l2",
+               "assignment_solver": "scipy"}
+
+
+@dataclasses.dataclass(frozen=True)
+class MatchConfig:
+    """Options of `isojax.match`.
+
+    The default ``method="tracked"`` (`isojax.tracked`) goes beyond the paper: the paper's stages produce
+    ``hypotheses`` candidate maps (the lowest-L sign patterns), tracked to a finer level, pruned by orientation, each
+    refined to vertices and extended to a dense map, and the choice among them is made there; every source vertex
+    gets an image (`MatchResult.dense_map`). `MatchConfig.paper()` (``method="paper"``) is the paper's method
+    exactly (Sec. 3-5, K = 6, r = 0.1, L2 cost, sequential greedy), with the next base drawn at random among the
+    unmarked vertices (seeded): the paper picks it "arbitrarily"; ``sampling="lowest"`` is its reproducible reading
+    that depends on the vertex order.
+
+    Attributes:
+      method: ``"tracked"`` (the default) or ``"paper"``. ``flips``, ``flip_candidates``, ``soft``,
+        ``assignment_cost`` and ``assignment_solver`` are options of the paper's method only, ``tracked`` of the
+        tracked method only.
+      tracked: `TrackedOptions`, the tracked method's own knobs (hypotheses, survivors, refinement, ZoomOut, the
+        choice's weights, the exact-isometry snap).
+      radius: patch radius r as a fraction of the shape's maximum geodesic distance (Sec. 3; the paper: about 0.1,
+        giving about 50 bases on a human). Ignored when ``n_bases`` is set.
+      n_bases: alternative to ``radius``: search the radius that gives about this many bases on the source; the
+        target is then sampled with the same radius, as the paper does.
+      sampling: rule for the next base among the unmarked vertices: ``"random"`` (seeded, the default), ``"lowest"``
+        (lowest vertex index: the paper's reproducible protocol) or ``"fps"`` (farthest from the bases chosen so far).
+      seed: the seed of every random draw (`Seeds`: the target's sampling uses ``seed + 1`` so both shapes are
+        sampled independently).
+      k: dimension K of the spectral domain (Sec. 4; the paper: 6). 2^K sign patterns are searched.
+      sigma: width of the Gaussian geodesic affinity exp(-d^2 / (2 sigma^2)) on normalised distances (the paper: 1).
+      assignment_cost: the initial matching's edge weights: ``"l2"`` (the paper's L2 in the spectral domain) or
+        ``"l2+curvature"`` (w1 L2 + w2 kappa, Sec. 7). (D_iso, the isometry cost the greedy minimises, is not an
+        option.)
+      curvature_weights: (w1, w2) for ``"l2+curvature"`` (the paper: 0.5, 0.5).
+      assignment_solver: ``"scipy"`` (`scipy.optimize.linear_sum_assignment`) or ``"jax"`` (optax's jit-able
+        Hungarian); both give the same matching.
+      greedy: ``"sequential"`` (the paper's traversal), ``"batched"`` (all proposals at once, a conflict-free subset
+        accepted per round) or ``"off"``.
+      moves: ``"paper"``: exactly the pseudocode of Sec. 5.2 (s_i takes t_c if that lowers v_iso, then s_i^+ takes
+        t_j if that lowers its v_iso; if the second test fails, two sources share t_c). ``"swap"``: the same
+        candidate, but s_i and s_i^+ exchange targets only if the exchange as a whole lowers D_iso, so the map stays
+        injective.
+      flips: ``"paper"``: the sign pattern with the lowest L is used (Sec. 4). ``"orientation"``: the
+        ``flip_candidates`` lowest-L patterns are each taken through assignment and greedy, and the first (lowest L)
+        whose map keeps the surface's orientation is kept: a left/right mirror flip reverses it.
+      flip_candidates: how many sign patterns ``"orientation"`` tries.
+      soft: the differentiable soft-isometry solver (`isojax.soft`) in the pipeline: ``"off"`` (the paper),
+        ``"initial"`` (each candidate's initial map is `isojax.soft.soft_match` started from its spectral cost,
+        instead of the Hungarian; the greedy follows) or ``"refine"`` (after the greedy, each candidate's map is
+        refined by `isojax.soft.soft_refine` and polished by the greedy again; the better of the two maps by D_iso
+        is kept, so the refiner never makes a map worse).
+      neighbor_factor: base neighbors eta(b) are the other bases within ``neighbor_factor * r`` (2: patches touch);
+        see `neighbor_cutoff`.
+      max_neighbors: at most this many nearest neighbors per base are kept (a static array size).
+      max_ties: at most this many most-voted candidates are compared by v_iso when votes tie.
+      max_sweeps: cap on greedy sweeps (rounds in batched mode). The paper never needed more than 7.
+      tol: a move is accepted only if it lowers v_iso by more than this (normalised distance units).
+      sign_chunk: sign patterns scored at once; bounds the memory of the sign-flip search (chunk x n x m floats).
+      largest_component: keep the largest connected component of a mesh instead of rejecting it.
+      allow_nonmanifold: proceed (with a warning) on meshes with non-manifold edges.
+    """
+
+    method: Method = "tracked"
+    tracked: TrackedOptions = TrackedOptions()
+    radius: float = 0.1
+    n_bases: int | None = None
+    sampling: Sampling = "random"
+    seed: int = 0
+    k: int = 6
+    sigma: float = 1.0
+    assignment_cost: AssignmentCost = "l2"
+    curvature_weights: tuple[float, float] = (0.5, 0.5)
+    assignment_solver: AssignmentSolver = "scipy"
+    greedy: Greedy = "sequential"
+    moves: Moves = "paper"
+    flips: Flips = "paper"
+    flip_candidates: int = 4
+    soft: Soft = "off"
+    neighbor_factor: float = 2.0
+    max_neighbors: int = 24
+    max_ties: int = 8
+    max_sweeps: int = 20
+    tol: float = 1e-7
+    sign_chunk: int = 8
+    largest_component: bool = False
+    allow_nonmanifold: bool = False
+
+    def __post_init__(self):
+        # Every field is checked against its rule in _RULES (its type, finiteness and range) and stored normalised (a
+        # Python float, int, bool, str or tuple), so a bad value fails here, in one line, not deep in a stage.
+        missing = [f.name for f in dataclasses.fields(self) if f.name not in _RULES]
+        if missing:
+            raise TypeError(f"MatchConfig fields without a validation rule in isojax.config._RULES: {missing}")
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, _RULES[f.name](f.name, getattr(self, f.name)))
+        if self.flip_candidates > 2**self.k:
+            raise ConfigError(f"flip_candidates={self.flip_candidates}: must be at most 2^k = {2**self.k} "
+                              f"(k={self.k}); there are only 2^k sign patterns to try")
+        if self.method == "tracked":
+            for name, default in _PAPER_ONLY.items():
+                if getattr(self, name) != default:
+                    raise ConfigError(f"{name}={getattr(self, name)!r} is an option of the paper's method; use "
+                                      f"MatchConfig.paper({name}={getattr(self, name)!r}) (CLI: --preset paper), or "
+                                      "leave it out: the tracked method resolves flips by its own hypotheses")
+        elif self.tracked != TrackedOptions():
+            raise ConfigError("tracked=TrackedOptions(...): options of the tracked method, which MatchConfig.paper() "
+                              "does not run; leave them out, or drop method='paper'")
+
+    def replace(self, **changes) -> MatchConfig:
+        """A copy with some fields changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def seeds(self) -> Seeds:
+        """Every seed the match uses (`Seeds`), from ``seed``."""
+        return Seeds.from_seed(self.seed)
+
+    def spectral_options(self, n_candidates: int | None = None) -> SpectralOptions:
+        """The static options of the spectral stage: M = ``n_candidates`` patterns kept (default `n_candidates`)."""
+        return SpectralOptions(k=self.k, sigma=self.sigma, n_candidates=self.n_candidates if n_candidates is None
+                               else int(n_candidates), chunk=self.sign_chunk, weights=self.curvature_weights)
+
+    def greedy_options(self) -> GreedyOptions:
+        """The options of the greedy stage besides its cutoff (`neighbor_cutoff`)."""
+        return GreedyOptions(tol=self.tol, mode=self.greedy, moves=self.moves, max_sweeps=self.max_sweeps,
+                             max_neighbors=self.max_neighbors, max_ties=self.max_ties)
+
+    @property
+    def n_hypotheses(self) -> int:
+        """M of the tracked method: ``tracked.hypotheses``, at most the 2^k sign patterns there are."""
+        return min(self.tracked.hypotheses, 2**self.k)
+
+    @property
+    def n_candidates(self) -> int:
+        """M, how many sign patterns are taken through assignment and greedy: 1 for the paper's flips."""
+        return 1 if self.flips == "paper" else min(self.flip_candidates, 2**self.k)
+
+    def neighbor_cutoff(self, radius: float) -> float:
+        """The base-neighbor radius for patch radius ``radius``: ``neighbor_factor * radius`` (normalised)."""
+        return float(self.neighbor_factor) * float(radius)
+
+    @classmethod
+    def paper(cls, **changes) -> MatchConfig:
+        """The paper's method exactly (Sec. 3-5), with optional changes (e.g. ``radius=0.05``)."""
+        return cls(**{"method": "paper", **changes})
+
+    def to_dict(self) -> dict:
+        """Every option as plain JSON values (what a report's ``config`` holds); `from_dict` reads it back."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> MatchConfig:
+        """The `MatchConfig` of a report's ``config`` (`to_dict`), validated like any other."""
+        return cls(**d)
+
+
+_RULES = {
+    "method": _choice(Method),
+    "tracked": _nested(TrackedOptions, "TrackedOptions(survivors=4, ...) or a dict of its options"),
     "radius": _real(0.0, 1.0, lo_open=True, hi_open=True,
                     why="a fraction of the maximum geodesic distance (the paper uses about 0.1)"),
     "n_bases": _int(3, optional=True, why="the number of bases to aim for (the paper uses about 50)"),

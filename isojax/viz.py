@@ -38,7 +38,7 @@ def kabsch(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _as_mesh(x, name: str):
     """A `Mesh` of anything `load_mesh` takes (a `Mesh` or `MeshGeodesics` as it is)."""
-    from .mesh import load_mesh
+    from .geometry.mesh import load_mesh
 
     x = getattr(x, "mesh", x)  # a MeshGeodesics
     return x if hasattr(x, "vertex_index") else load_mesh(x, name=name)

@@ -1,4 +1,4 @@
-"""Tests of isojax.assignment: optax's Hungarian against SciPy and against brute force, rectangular problems (the
+"""Tests of isojax.stages.assignment: optax's Hungarian against SciPy and against brute force, rectangular problems (the
 paper's virtual vertices), padding masks, vmap, and the L2 / curvature costs."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 from scipy.spatial.distance import cdist
 
 from isojax import MeshGeodesics, hungarian, sample_bases
-from isojax.assignment import combined_cost, curvature_cost, l2_cost, linear_assignment, patch_curvature
+from isojax.stages.assignment import combined_cost, curvature_cost, l2_cost, linear_assignment, patch_curvature
 
 SHAPES = [(12, 12), (14, 10), (10, 14)]
 

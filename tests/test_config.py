@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from isojax import ConfigError, MatchConfig
-from isojax.config import _RULES
+from isojax import ConfigError, MatchConfig, TrackedOptions
+from isojax.config import _RULES, _TRACKED_RULES, ChoiceWeights, Seeds
 
 NAN, INF = float("nan"), float("inf")
 
@@ -19,9 +19,7 @@ NAN, INF = float("nan"), float("inf")
 # values out of range.
 BAD = {
     "method": ["Paper", None, 1, "tracked "],
-    "hypotheses": [0, 2.5, "16", True, None],
-    "survivors": [0, 1.0, None, -2],
-    "refine_rounds": [-1, 11, 1.5, "2"],
+    "tracked": ["fast", 1, None, {"survivors": 0}, {"no_such_option": 1}, ChoiceWeights()],
     "radius": ["0.1", None, True, [0.1], NAN, INF, 0.0, 1.0, -0.1, 1.5],
     "n_bases": [2, 0, -5, 40.0, "40", True],
     "sampling": ["poisson", None, 0, "RANDOM"],
@@ -48,15 +46,82 @@ BAD = {
 }
 
 
+# TrackedOptions field -> values that must be refused.
+BAD_TRACKED = {
+    "hypotheses": [0, 2.5, "16", True, None],
+    "survivors": [0, 1.0, None, -2],
+    "refine_rounds": [-1, 11, 1.5, "2"],
+    "fine_factor": [0.0, 1.0, NAN, "0.5"],
+    "min_fine_bases": [2, 7.0],
+    "min_orientation": [-0.1, 1.5, NAN],
+    "same_factor": [-1.0, INF],
+    "refine_scale": [0.0, -1.0, NAN],
+    "trilateration_k": [0, 1.5],
+    "trilateration_eps": [0.0, INF],
+    "candidate_factor": [0.0, "1"],
+    "n_eigenpairs": [1, 80.0],
+    "zoomout": [(10, 80), (80, 10, 5), (0, 80, 5), (10, 80, 0), "10,80,5", (10.5, 80, 5)],
+    "zoomout_neighbors": [0, 1.5],
+    "zoomout_subsample": [0, None],
+    "spectral_k": [0, 40.0],
+    "rigidity_radius": [0.0, NAN],
+    "probes": [0, "2000"],
+    "wks_energies": [1, 32.0],
+    "weights": [{"spectral": -1.0}, {"colour": 1.0}, "equal", {"spectral": NAN}, {k: 0.0 for k in (
+        "spectral", "commutativity", "rigidity", "wks", "curvature")}],
+    "exact_isometry": ["yes", 1],
+    "exact_tol": [-1e-5, NAN],
+}
+
+
 def test_every_field_has_a_rule_and_a_negative_test():
     names = {f.name for f in dataclasses.fields(MatchConfig)}
     assert set(_RULES) == names
     assert set(BAD) == names
+    tracked = {f.name for f in dataclasses.fields(TrackedOptions)}
+    assert set(_TRACKED_RULES) == tracked and set(BAD_TRACKED) == tracked
+
+
+@pytest.mark.parametrize(("field", "value"), [(f, v) for f, vs in BAD_TRACKED.items() for v in vs],
+                         ids=[f"{f}={v!r}" for f, vs in BAD_TRACKED.items() for v in vs])
+def test_bad_tracked_options_are_refused_in_one_line_naming_the_option(field, value):
+    with pytest.raises(ConfigError) as info:
+        TrackedOptions(**{field: value})
+    msg = str(info.value)
+    assert msg.startswith(("tracked.", "weights")), msg
+    assert "\n" not in msg and ": " in msg, msg
+    # ... and the same through MatchConfig, from a dict as a report stores it.
+    with pytest.raises(ConfigError):
+        MatchConfig(tracked={field: value})
+
+
+def test_a_config_round_trips_through_its_report_form():
+    c = MatchConfig(radius=0.12, seed=3, tracked=TrackedOptions(survivors=2, zoomout=(10, 60, 10),
+                                                                weights=ChoiceWeights(wks=0.0)))
+    d = json.loads(json.dumps(c.to_dict()))
+    assert d["tracked"]["survivors"] == 2 and d["tracked"]["weights"]["wks"] == 0.0
+    assert MatchConfig.from_dict(d) == c and hash(MatchConfig.from_dict(d)) == hash(c)
+    p = MatchConfig.paper(flips="orientation", curvature_weights=(0.25, 0.75))
+    assert MatchConfig.from_dict(json.loads(json.dumps(p.to_dict()))) == p
+
+
+def test_seeds_and_kernel_options_come_from_one_place():
+    c = MatchConfig(seed=5)
+    assert c.seeds == Seeds(source=5, target=6, fine_source=105, fine_target=106, subsample=5, probes=12)
+    assert c.spectral_options().k == 6 and c.spectral_options(n_candidates=16).n_candidates == 16
+    assert c.greedy_options()._asdict() == dict(tol=c.tol, mode=c.greedy, moves=c.moves, max_sweeps=c.max_sweeps,
+                                                max_neighbors=c.max_neighbors, max_ties=c.max_ties)
+    assert MatchConfig(k=2).n_hypotheses == 4  # at most the 2^k sign patterns
+
+
+def test_the_papers_method_refuses_tracked_options():
+    with pytest.raises(ConfigError, match="options of the tracked method"):
+        MatchConfig.paper(tracked=TrackedOptions(survivors=2))
 
 
 def test_the_default_is_the_tracked_method_and_the_preset_the_papers():
     c = MatchConfig()
-    assert c.method == "tracked" and (c.hypotheses, c.survivors, c.refine_rounds) == (16, 4, 2)
+    assert c.method == "tracked" and (c.tracked.hypotheses, c.tracked.survivors, c.tracked.refine_rounds) == (16, 4, 2)
     p = MatchConfig.paper()
     assert (p.method, p.radius, p.k, p.sigma, p.assignment_cost, p.greedy, p.moves, p.flips) == \
         ("paper", 0.1, 6, 1.0, "l2", "sequential", "paper", "paper")
@@ -69,7 +134,7 @@ def test_bad_values_are_refused_in_one_line_naming_the_field(field, value):
     with pytest.raises(ConfigError) as info:
         MatchConfig(**{field: value})
     msg = str(info.value)
-    assert msg.startswith(f"{field}="), msg
+    assert msg.startswith((f"{field}=", f"{field}.")), msg
     assert "\n" not in msg and ": " in msg, msg
 
 
@@ -84,7 +149,7 @@ def test_flip_candidates_at_most_2_to_the_k():
     assert MatchConfig.paper(k=2, flips="orientation").flip_candidates == 4  # the default fits every allowed k
     with pytest.raises(ConfigError, match=r"flip_candidates=5: must be at most 2\^k = 4 \(k=2\)"):
         MatchConfig.paper(k=2, flip_candidates=5)
-    assert MatchConfig(k=2).hypotheses == 16  # the tracked method builds min(16, 2^k) hypotheses
+    assert MatchConfig(k=2).tracked.hypotheses == 16  # the tracked method builds min(16, 2^k) hypotheses
 
 
 def test_values_are_normalised_to_python_types():

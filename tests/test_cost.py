@@ -1,4 +1,4 @@
-"""Tests of isojax.cost: D_iso (Eq. 1) and v_iso (Eq. 2) against plain double loops, relabelling invariance, padding,
+"""Tests of stages.cost: D_iso (Eq. 1) and v_iso (Eq. 2) against plain double loops, relabelling invariance, padding,
 vmap, and the combined measures."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from isojax.cost import d_iso, isometry_measures, v_iso
+from isojax.stages.cost import d_iso, isometry_measures, v_iso
 
 
 def loop_v_iso(Ds, Dt, perm, mask=None) -> np.ndarray:

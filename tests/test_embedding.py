@@ -1,4 +1,4 @@
-"""Tests of isojax.embedding: the scaled leading eigenvectors of the Gaussian affinity against NumPy, the subspace
+"""Tests of stages.embedding: the scaled leading eigenvectors of the Gaussian affinity against NumPy, the subspace
 solver against eigh, padding, vmap, the sign convention and recompilation.
 
 Distance matrices are great-circle distances of random points on a sphere (geodesic-like, no symmetry, so the leading
@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from isojax.embedding import gaussian_affinity, spectral_embedding
+from isojax.stages.embedding import gaussian_affinity, spectral_embedding
 
 
 def numpy_embedding(D: np.ndarray, k: int, sigma: float = 1.0) -> tuple[np.ndarray, np.ndarray]:

@@ -16,7 +16,7 @@ from isojax.eval.datasets import open_dataset
 from isojax.eval.groundtruth import VertexMap, identity_map
 from isojax.eval.metrics import pair_context, score_map
 from isojax.eval.protocol import shuffle_and_move
-from isojax.mesh import inverse_permutation
+from isojax.geometry.mesh import inverse_permutation
 
 
 def mirror_symmetric_mesh():

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import isojax
-from isojax.geocache import CacheWarning, GeodesicCache, mesh_key
-from isojax.many import prepare_shape
+from isojax.geometry.geocache import CacheWarning, GeodesicCache, mesh_key
+from isojax.geometry.shapes import prepare_shape
 
 CONFIG = isojax.MatchConfig.paper(radius=0.2)
 JOBS = [("source", None), ("target", 0.2)]

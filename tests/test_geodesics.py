@@ -1,4 +1,4 @@
-"""Tests of isojax.geodesics: Dijkstra rows against networkx and Floyd-Warshall, the diameter estimate, balls, the row
+"""Tests of geometry.geodesics: Dijkstra rows against networkx and Floyd-Warshall, the diameter estimate, balls, the row
 cache, nearest sources and the pairwise base matrix.
 
 References are built from the faces directly (not from `isojax.edge_graph`), so a wrong edge graph also fails here
@@ -16,9 +16,9 @@ import pytest
 from scipy.sparse import csgraph
 
 from isojax import ConfigError, MeshGeodesics, load_mesh
-from isojax.geodesics import geodesic_distances
+from isojax.geometry.geodesics import geodesic_distances
 
-geodesics_module = importlib.import_module("isojax.geodesics")
+geodesics_module = importlib.import_module("isojax.geometry.geodesics")
 
 
 def face_edges(mesh) -> tuple[np.ndarray, np.ndarray]:

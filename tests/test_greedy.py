@@ -1,4 +1,4 @@
-"""Tests of isojax.greedy (Sec. 5.2): D_iso never increases (a seeded property over many random cases, both modes
+"""Tests of isojax.stages.greedy (Sec. 5.2): D_iso never increases (a seeded property over many random cases, both modes
 and both move rules), the sequential traversal against a NumPy transcription of the paper's pseudocode, repairs of
 scrambled isometric maps, no-ops, padding, vmap and recompilation.
 
@@ -16,8 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from isojax.cost import d_iso
-from isojax.greedy import base_neighbors, greedy
+from isojax.stages.cost import d_iso
+from isojax.stages.greedy import base_neighbors, greedy
 
 RADIUS = 0.18
 MAX_SWEEPS = 20

@@ -33,14 +33,16 @@ def all_pairs(shapes):
 def assert_same(got, want):
     np.testing.assert_array_equal(got.base_idx_src, want.base_idx_src)
     np.testing.assert_array_equal(got.base_idx_tgt, want.base_idx_tgt)
-    np.testing.assert_array_equal(got.perm_initial, want.perm_initial)
-    np.testing.assert_array_equal(got.perm, want.perm)
-    assert got.chosen == want.chosen and got.n_sweeps == want.n_sweeps and got.radius == want.radius
-    np.testing.assert_array_equal(got.signs, want.signs)
+    np.testing.assert_array_equal(got.paper.perm_initial, want.paper.perm_initial)
+    np.testing.assert_array_equal(got.paper.perm, want.paper.perm)
+    assert got.paper.chosen == want.paper.chosen and got.paper.n_sweeps == want.paper.n_sweeps
+    assert got.radius == want.radius
+    np.testing.assert_array_equal(got.paper.signs, want.paper.signs)
     # float32 kernels batched by vmap round differently in the last bits.
-    np.testing.assert_allclose(got.sign_scores, want.sign_scores, rtol=1e-4)
-    for name in ("d_iso", "d_iso_initial", "v_iso_max"):
+    np.testing.assert_allclose(got.paper.sign_scores, want.paper.sign_scores, rtol=1e-4)
+    for name in ("d_iso", "v_iso_max"):
         assert getattr(got, name) == pytest.approx(getattr(want, name), rel=1e-5, abs=1e-7), name
+    assert got.paper.d_iso_initial == pytest.approx(want.paper.d_iso_initial, rel=1e-5, abs=1e-7)
     assert got.orientation == pytest.approx(want.orientation, nan_ok=True)
     if want.ground_truth is not None:
         for k in ("d_ground", "d_ground_initial", "d_ground_floor"):
@@ -68,24 +70,19 @@ def test_batch_padding_and_neighbours_change_nothing(shapes, count_compiles):
     alone = match_many(pairs[1:2], config)[0]  # a batch of one
     many = match_many(pairs, config, batch_size=3)  # chunks of 3 pairs: sub-batches of 2 + 1 on a CPU
     assert_same(many[1], alone)
-    np.testing.assert_array_equal(many[1].perm, match_many(pairs, config)[1].perm)
+    np.testing.assert_array_equal(many[1].paper.perm, match_many(pairs, config)[1].paper.perm)
     # A second batch of the same bucket and batch size compiles nothing.
     with count_compiles() as c:
         match_many(pairs[::-1], config, batch_size=3)
     assert c.n == 0
 
 
-def test_the_vmapped_form_of_accelerators_equals_match(shapes, monkeypatch):
-    from isojax import many
-
-    monkeypatch.setattr(many, "_VMAP_ON_CPU", True)
-    many._batched.cache_clear()
+def test_the_vmapped_form_of_accelerators_equals_match(shapes):
     config = isojax.MatchConfig.paper(radius=0.12, assignment_solver="jax")
     pairs = all_pairs(shapes)[:3]
-    try:
-        got = match_many(pairs, config)
-    finally:
-        many._batched.cache_clear()
+    got = match_many(pairs, config, batching="vmap")  # what accelerators run, here on the CPU
+    with pytest.raises(isojax.ConfigError, match="batching="):
+        match_many(pairs, config, batching="fast")
     for (a, b), r in zip(pairs, got, strict=True):
         assert_same(r, isojax.match(a, b, config))
 
@@ -118,7 +115,7 @@ def test_processes_over_shapes_and_the_disk_cache(shapes, tmp_path, monkeypatch)
         assert_same(g, w)
     assert len(list(cache.glob("*.npz"))) == 3
     # From the cache: no Dijkstra at all (diameter, sampling balls and rows all come from the files).
-    from isojax import geodesics
+    from isojax.geometry import geodesics
 
     calls = []
     real = geodesics.csgraph.dijkstra
@@ -138,8 +135,8 @@ _SHARDED = textwrap.dedent("""
     cfg = isojax.MatchConfig.paper(radius=0.12, assignment_solver="jax")
     one = isojax.match_many(pairs, cfg, devices=jax.devices()[:1])
     four = isojax.match_many(pairs, cfg, devices=jax.devices())
-    print(json.dumps(dict(n=len(jax.devices()), same=[bool(np.array_equal(x.perm, y.perm) and
-        np.array_equal(x.perm_initial, y.perm_initial) and abs(x.d_iso - y.d_iso) <= 1e-6 * max(x.d_iso, 1e-9))
+    print(json.dumps(dict(n=len(jax.devices()), same=[bool(np.array_equal(x.paper.perm, y.paper.perm) and
+        np.array_equal(x.paper.perm_initial, y.paper.perm_initial) and abs(x.d_iso - y.d_iso) <= 1e-6 * max(x.d_iso, 1e-9))
         for x, y in zip(one, four)])))
 """)
 
@@ -160,4 +157,4 @@ def test_match_many_runs_the_soft_solver_like_match(blob):
     many = isojax.match_many([(blob, moved), (moved, blob)], cfg)
     for (a, b), r in zip([(blob, moved), (moved, blob)], many, strict=True):
         one = isojax.match(a, b, cfg)
-        np.testing.assert_array_equal(r.perm, one.perm)
+        np.testing.assert_array_equal(r.paper.perm, one.paper.perm)

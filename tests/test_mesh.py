@@ -1,4 +1,4 @@
-"""Tests of isojax.mesh: reading files and arrays, every validation check, and the mesh's derived quantities.
+"""Tests of isojax.geometry.mesh: reading files and arrays, every validation check, and the mesh's derived quantities.
 
 Meshes are made in code; files are written to ``tmp_path``. Vertex-order tests write OBJ/OFF with a writer of our own
 (17 significant digits) so the arrays read back can be compared exactly with the arrays written.
@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from isojax.errors import ComponentError, IsojaxError, MeshError, MeshFileError, NonManifoldError
-from isojax.mesh import Mesh, edge_graph, load_mesh
+from isojax.geometry.mesh import Mesh, edge_graph, load_mesh
 
 # ---------------------------------------------------------------------------------------------------------------------
 # Small meshes and writers
@@ -356,7 +356,7 @@ def test_off_face_out_of_range_is_check_4(tmp_path):
 
 
 def test_off_reader_matches_trimesh_on_the_real_meshes(data_dir):
-    from isojax.mesh import _read_off
+    from isojax.geometry.mesh import _read_off
 
     files = sorted(data_dir.glob("**/*.off"))
     assert files

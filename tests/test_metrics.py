@@ -12,7 +12,7 @@ from isojax import MeshGeodesics, sample_bases
 from isojax.eval.groundtruth import identity_map
 from isojax.eval.metrics import FLIP_THRESHOLD, oracle_perm, pair_context, princeton_curve, score_map, truth_scores
 from isojax.eval.protocol import shuffle_and_move
-from isojax.mesh import inverse_permutation
+from isojax.geometry.mesh import inverse_permutation
 
 R = 0.15
 

@@ -1,4 +1,4 @@
-"""Tests of isojax.orientation: vertex normals, tangent directions, turn signs and the orientation agreement of a map,
+"""Tests of geometry.orientation: vertex normals, tangent directions, turn signs and the orientation agreement of a map,
 against loops and on a mesh and its mirror image."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from isojax import MeshGeodesics, load_mesh, sample_bases
-from isojax.orientation import orientation_agreement, orientation_signs, tangent_directions, vertex_normals
+from isojax.geometry.orientation import orientation_agreement, orientation_signs, tangent_directions, vertex_normals
 
 
 def test_vertex_normals_point_outwards_whatever_the_winding(blob):

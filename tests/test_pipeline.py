@@ -3,7 +3,6 @@ determinism, and the result's bookkeeping."""
 
 from __future__ import annotations
 
-import json
 import multiprocessing
 
 import jax
@@ -11,11 +10,11 @@ import numpy as np
 import pytest
 
 import isojax
-from isojax.assignment import linear_assignment
-from isojax.batch import pad_pair, refine_stage, spectral_stage
 from isojax.demo import make_demo_pair
 from isojax.eval.protocol import shuffle_and_move
-from isojax.mesh import inverse_permutation
+from isojax.geometry.mesh import inverse_permutation
+from isojax.stages.assignment import linear_assignment
+from isojax.stages.batch import pad_pair, refine_stage, spectral_stage
 
 
 @pytest.fixture(scope="module")
@@ -46,8 +45,8 @@ def test_asymmetric_shape_matched_to_its_shuffled_moved_copy_exactly(demo):
     # The generated creature has no intrinsic symmetry, so the only zero-distortion map is the identity: every base
     # must land on its own copy, already in the initial (spectral + Hungarian) matching.
     res, expected = self_match(demo[0], 0.1)
-    np.testing.assert_array_equal(res.perm_initial, expected)
-    np.testing.assert_array_equal(res.perm, expected)
+    np.testing.assert_array_equal(res.paper.perm_initial, expected)
+    np.testing.assert_array_equal(res.paper.perm, expected)
     assert res.d_iso == pytest.approx(0.0, abs=1e-5) and res.orientation > 0.99
 
 
@@ -59,41 +58,43 @@ def test_real_mesh_matched_to_its_shuffled_moved_copy(data_dir, path):
     # intrinsic symmetry" is therefore: D_iso = 0, and then every base is on its own copy.
     res, expected = self_match(isojax.load_mesh(data_dir / path), 0.1, seed=1)
     assert res.d_iso == pytest.approx(0.0, abs=1e-5)
-    assert np.mean(res.perm == expected) == 1.0
+    assert np.mean(res.paper.perm == expected) == 1.0
 
 
 def test_match_is_deterministic_and_independent_of_vertex_order_given_the_bases(demo):
     a = isojax.match(demo[0], demo[1], PAPER, ground_truth="identity")
     b = isojax.match(demo[0], demo[1], PAPER, ground_truth="identity")
-    np.testing.assert_array_equal(a.perm, b.perm)
+    np.testing.assert_array_equal(a.paper.perm, b.paper.perm)
     assert a.d_iso == b.d_iso and a.ground_truth == b.ground_truth
     # The same bases on a shuffled, moved target give the same map, vertex for vertex.
     moved = shuffle_and_move(demo[1], seed=5)
     inv = inverse_permutation(moved.order)
     c = isojax.match(demo[0], moved.mesh, PAPER, bases=(a.base_idx_src, inv[a.base_idx_tgt]))
-    np.testing.assert_array_equal(c.perm, a.perm)
+    np.testing.assert_array_equal(c.paper.perm, a.paper.perm)
     assert c.d_iso == pytest.approx(a.d_iso, rel=1e-5)
 
 
 def test_result_bookkeeping(demo):
     res = isojax.match(demo[0], demo[1], isojax.MatchConfig.paper(radius=0.12), ground_truth="identity")
     m = res.matches
-    assert m.shape[1] == 2 and len(m) == np.sum(res.perm >= 0)
-    np.testing.assert_array_equal(m[:, 0], res.base_idx_src[res.perm >= 0])
-    assert set(res.unmatched_source.tolist()) == set(res.base_idx_src[res.perm < 0].tolist())
+    assert m.shape[1] == 2 and len(m) == np.sum(res.paper.perm >= 0)
+    np.testing.assert_array_equal(m[:, 0], res.base_idx_src[res.paper.perm >= 0])
+    assert set(res.unmatched_source.tolist()) == set(res.base_idx_src[res.paper.perm < 0].tolist())
     # The Hungarian leaves exactly the surplus unmatched, and the greedy never matches an unmatched source.
     n, m_ = len(res.base_idx_src), len(res.base_idx_tgt)
     assert len(res.unmatched_source) == max(n - m_, 0)
-    assert np.all(np.diff(res.d_iso_trace) <= 1e-6) and res.d_iso_trace[-1] == pytest.approx(res.d_iso, rel=1e-6)
-    assert len(res.d_iso_trace) == res.n_sweeps + 1
+    trace = res.paper.d_iso_trace
+    assert np.all(np.diff(trace) <= 1e-6) and trace[-1] == pytest.approx(res.d_iso, rel=1e-6)
+    assert len(res.paper.d_iso_trace) == res.paper.n_sweeps + 1
     g = res.ground_truth
-    assert g["d_ground_floor"] > 0 and g["n_scored"] == np.sum(res.perm >= 0)
-    targets = res.perm[res.perm >= 0]
-    assert res.n_shared_targets == sum(np.sum(targets == t) > 1 for t in np.unique(targets))
+    assert g["d_ground_floor"] > 0 and g["n_scored"] == np.sum(res.paper.perm >= 0)
+    targets = res.paper.perm[res.paper.perm >= 0]
+    assert res.paper.n_shared_targets == sum(np.sum(targets == t) > 1 for t in np.unique(targets))
     d = res.to_dict()
-    for key in ("base_idx_src", "base_idx_tgt", "matches", "unmatched_source", "radius", "d_iso_initial", "d_iso",
-                "v_iso_max", "timings", "d_ground", "v_ground_max", "d_ground_floor", "n_shared_targets"):
+    for key in ("method", "base_idx_src", "base_idx_tgt", "images", "matches", "unmatched_source", "radius", "d_iso",
+                "v_iso_max", "orientation", "paper", "timings", "d_ground", "v_ground_max", "d_ground_floor"):
         assert key in d
+    assert {"perm", "perm_initial", "d_iso_initial", "d_iso_trace", "n_shared_targets"} <= set(d["paper"])
     assert d["d_iso"] == pytest.approx(res.d_iso / res.radius)  # the report is in units of r
     assert d["d_ground"] == pytest.approx(g["d_ground"] / res.radius)
     assert set(d["timings"]) >= {"load", "sampling", "base_geodesics", "spectral", "assignment", "greedy", "total"}
@@ -106,10 +107,14 @@ def test_a_report_reads_back_into_the_same_result(tmp_path, demo):
 
     path.write_text(json_text(res.to_dict()))
     back = isojax.load_result(path)
-    for name in ("base_idx_src", "base_idx_tgt", "perm", "perm_initial", "d_iso_trace", "signs"):
-        np.testing.assert_allclose(getattr(back, name), getattr(res, name), rtol=1e-12)
-    for name in ("radius", "d_iso", "d_iso_initial", "v_iso_max", "n_sweeps", "chosen", "orientation"):
+    for name in ("base_idx_src", "base_idx_tgt", "images"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(res, name))
+    for name in ("perm", "perm_initial", "d_iso_trace", "signs"):
+        np.testing.assert_allclose(getattr(back.paper, name), getattr(res.paper, name), rtol=1e-12)
+    for name in ("radius", "d_iso", "v_iso_max", "orientation"):
         assert getattr(back, name) == pytest.approx(getattr(res, name), rel=1e-12)
+    for name in ("d_iso_initial", "n_sweeps", "chosen"):
+        assert getattr(back.paper, name) == pytest.approx(getattr(res.paper, name), rel=1e-12)
     assert back.config == res.config and back.ground_truth["d_ground"] == pytest.approx(res.ground_truth["d_ground"])
     np.testing.assert_array_equal(back.matches, res.matches)
     # Written again, the report is the same file, digit for digit (tests/test_result.py checks many more values).
@@ -138,16 +143,17 @@ def test_every_option_runs(demo):
                 isojax.MatchConfig.paper(assignment_solver="jax"), isojax.MatchConfig.paper(flips="orientation"),
                 isojax.MatchConfig.paper(sampling="fps"), isojax.MatchConfig.paper(n_bases=30)):
         r = isojax.match(demo[0], demo[1], cfg)
-        assert r.d_iso <= r.d_iso_initial + 1e-6, cfg
+        assert r.d_iso <= r.paper.d_iso_initial + 1e-6, cfg
         if cfg.moves == "swap":
-            p = r.perm[r.perm >= 0]
+            p = r.paper.perm[r.paper.perm >= 0]
             assert len(np.unique(p)) == len(p)  # injective
         if cfg.greedy == "off":
-            assert r.d_iso == r.d_iso_initial and r.n_sweeps == 0
+            assert r.d_iso == r.paper.d_iso_initial and r.paper.n_sweeps == 0
         if cfg.assignment_solver == "jax":  # optax's Hungarian gives scipy's matching
-            np.testing.assert_array_equal(r.perm_initial, base.perm_initial)
+            np.testing.assert_array_equal(r.paper.perm_initial, base.paper.perm_initial)
         if cfg.flips == "orientation":
-            assert len(r.candidates) == 4 and r.candidates[0]["score"] <= r.candidates[1]["score"]
+            c = r.paper.candidates
+            assert len(c) == 4 and c[0]["score"] <= c[1]["score"]
     with pytest.raises(isojax.ConfigError):
         isojax.match(demo[0], demo[1], bases=([0, 1, 2], [0, 1, 2]))  # fewer bases than K + 1
 
@@ -206,12 +212,12 @@ def test_the_soft_solver_in_the_pipeline(demo, soft):
 
     paper = isojax.match(demo[0], demo[1], isojax.MatchConfig.paper(radius=0.15))
     res = isojax.match(demo[0], demo[1], isojax.MatchConfig.paper(radius=0.15, soft=soft))
-    assert res.d_iso <= res.d_iso_initial + 1e-6
+    assert res.d_iso <= res.paper.d_iso_initial + 1e-6
     if soft == "refine":  # the refiner keeps the better map: never worse than the paper's greedy
         assert res.d_iso <= paper.d_iso + 1e-7
-        np.testing.assert_array_equal(res.perm_initial, paper.perm_initial)
+        np.testing.assert_array_equal(res.paper.perm_initial, paper.paper.perm_initial)
     else:  # the initial map is the soft solver's, started from the spectral cost
         p = pad_pair(res.D_src, res.D_tgt)
         cost = spectral_stage(*p[:4]).cost[0]
         expected = np.asarray(soft_match(p.D_src, p.D_tgt, p.mask_src, p.mask_tgt, cost, init_kind="cost").perm)
-        np.testing.assert_array_equal(res.perm_initial, expected[: p.n])
+        np.testing.assert_array_equal(res.paper.perm_initial, expected[: p.n])

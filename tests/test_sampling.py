@@ -1,4 +1,4 @@
-"""Tests of isojax.sampling: the Sec. 3 invariants (bases more than r apart, patches of radius r cover the surface),
+"""Tests of geometry.sampling: the Sec. 3 invariants (bases more than r apart, patches of radius r cover the surface),
 each rule's choice of the next base against a reference, seeding, the count search and the errors.
 
 Distances are checked against Floyd-Warshall on a graph built from the faces (`blob_all_pairs`), never against the
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from isojax import ConfigError, MeshGeodesics, load_mesh, sample_bases
-from isojax.sampling import bases_for_count, bases_from_vertices, min_radius
+from isojax.geometry.sampling import bases_for_count, bases_from_vertices, min_radius
 
 RULES = ["random", "lowest", "fps"]
 RADIUS = 0.15

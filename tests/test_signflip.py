@@ -1,4 +1,4 @@
-"""Tests of isojax.signflip: the vectorised 2^K search against a plain loop over itertools.product with cdist, the
+"""Tests of stages.signflip: the vectorised 2^K search against a plain loop over itertools.product with cdist, the
 argmin, padding masks, chunk sizes, vmap and recompilation."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 from scipy.spatial.distance import cdist
 
 from isojax import align_signs
-from isojax.signflip import sign_flip_scores, sign_patterns
+from isojax.stages.signflip import sign_flip_scores, sign_patterns
 
 
 def loop_scores(S: np.ndarray, T: np.ndarray) -> dict[tuple, float]:

@@ -16,9 +16,8 @@ import pytest
 from jax.test_util import check_grads
 
 import isojax
-from isojax.assignment import linear_assignment
 from isojax.errors import ConfigError
-from isojax.soft import (
+from isojax.soft.solver import (
     _soft_match,
     soft_d_iso,
     soft_init,
@@ -28,6 +27,7 @@ from isojax.soft import (
     spectral_cost,
     tensor_product,
 )
+from isojax.stages.assignment import linear_assignment
 
 LOSSES = ("l1", "charbonnier", "thresholds", "l2")
 WIDTH = 0.05
@@ -235,7 +235,7 @@ def test_polish_never_loses_to_the_rounding_and_traces_have_fixed_length(sphere_
 def test_spectral_cost_gives_the_pipelines_initial_map(geo_blob):
     result = isojax.match(geo_blob, geo_blob, isojax.MatchConfig.paper(radius=0.15, seed=3))
     C = spectral_cost(jnp.asarray(result.D_src, jnp.float32), jnp.asarray(result.D_tgt, jnp.float32))
-    np.testing.assert_array_equal(linear_assignment(np.asarray(C)), result.perm_initial)
+    np.testing.assert_array_equal(linear_assignment(np.asarray(C)), result.paper.perm_initial)
 
 
 def test_bad_inputs_raise_one_line_config_errors(sphere_dist):

@@ -1,4 +1,4 @@
-"""Tests of isojax.soft_paths: fixed-path lengths equal the Dijkstra distances where the trees were grown (against
+"""Tests of isojax.soft.paths: fixed-path lengths equal the Dijkstra distances where the trees were grown (against
 `MeshGeodesics` and an independent Floyd-Warshall), bound the new shortest distances once the vertices move, are
 invariant to rigid motions, and have the gradients finite differences give.
 """
@@ -14,7 +14,7 @@ from jax.test_util import check_grads
 
 import isojax
 from isojax.soft import soft_d_iso
-from isojax.soft_paths import tree_paths
+from isojax.soft.paths import tree_paths
 
 
 @pytest.fixture(scope="module")

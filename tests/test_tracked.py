@@ -16,10 +16,10 @@ import pytest
 
 import isojax
 from isojax.demo import make_demo_pair
-from isojax.dense import anchor_weights, refine_vertices, trilaterate
 from isojax.eval.groundtruth import VertexMap
 from isojax.eval.protocol import shuffle_and_move
-from isojax.mesh import inverse_permutation
+from isojax.geometry.mesh import inverse_permutation
+from isojax.tracked.dense import anchor_weights, refine_vertices, trilaterate
 
 HERE = Path(__file__).parent
 
@@ -40,17 +40,20 @@ def test_the_default_is_the_tracked_method_with_a_dense_map(demo, demo_result):
     r = demo_result
     assert r.config.method == "tracked" and isojax.MatchConfig.paper().method == "paper"
     assert r.dense_map.shape == (demo[0].n_vertices,) and r.dense_map.min() >= 0
-    np.testing.assert_array_equal(r.base_idx_tgt, r.dense_map[r.base_idx_src])  # base images = the dense map's
-    np.testing.assert_array_equal(r.perm, np.arange(len(r.base_idx_src)))
-    c = r.choice
-    assert c["winner"] == r.chosen and c["winner"] in c["survivors"] and len(r.candidates) == 16
+    np.testing.assert_array_equal(r.images, r.dense_map[r.base_idx_src])  # base images = the dense map's
+    assert r.paper is None and not r.tracked.exact_isometry  # a pose pair is no exact isometry
+    c = r.tracked.choice
+    assert c["winner"] == r.tracked.winner and c["winner"] in c["survivors"] and len(r.tracked.hypotheses) == 16
+    assert set(r.tracked.survivor_maps) == set(c["survivors"])
+    np.testing.assert_array_equal(r.tracked.survivor_maps[c["winner"]], r.dense_map)
     assert (c["runner_up"] == -1) == (len(c["survivors"]) == 1) and c["margin"] >= 0
     # The demo poses are a near-isometry without symmetry: the map is right at the bases and densely.
     g = r.ground_truth
     assert g["d_ground"] < 0.2 * r.radius and g["d_ground"] < g["d_ground_floor"]
     assert g["dense_mean"] < 0.02 and g["dense_within_005"] > 0.85
     d = r.to_dict()
-    assert "dense_map" not in d and "choice" in d and len(r.to_dict(dense=True)["dense_map"]) == demo[0].n_vertices
+    assert "dense_map" not in d and "choice" in d["tracked"] and len(r.to_dict(dense=True)["dense_map"]) == \
+        demo[0].n_vertices
 
 
 def test_the_choice_uses_no_ground_truth(demo, demo_result):
@@ -61,8 +64,8 @@ def test_the_choice_uses_no_ground_truth(demo, demo_result):
     b = isojax.match(demo[0], demo[1])
     for r in (a, b):
         np.testing.assert_array_equal(r.dense_map, demo_result.dense_map)
-        np.testing.assert_array_equal(r.base_idx_tgt, demo_result.base_idx_tgt)
-        assert r.choice["winner"] == demo_result.choice["winner"]
+        np.testing.assert_array_equal(r.images, demo_result.images)
+        assert r.tracked.winner == demo_result.tracked.winner
     assert a.ground_truth["d_ground"] > 10 * demo_result.ground_truth["d_ground"]
     assert b.ground_truth is None
 
@@ -79,6 +82,19 @@ def test_a_shape_matched_to_its_shuffled_moved_copy_comes_back(demo):
     r, inv = _self_match(demo[0])
     assert r.ground_truth["d_ground"] <= 0.05 * r.radius
     assert np.mean(r.dense_map == inv) >= 0.99
+    assert r.tracked.exact_isometry  # a relabelled copy is an exact isometry: the snap fired
+    # Without the snap the map is close, not exact; the snap only moves vertices onto exact fits.
+    off, _ = _self_match(demo[0], tracked=isojax.TrackedOptions(exact_isometry=False))
+    assert not off.tracked.exact_isometry and off.config.tracked.exact_isometry is False
+    assert np.mean(off.dense_map == inv) < np.mean(r.dense_map == inv)
+    assert off.ground_truth["dense_mean"] < 0.05  # measured 0.024 (the snap takes it to 0.000)
+
+
+def test_the_exact_isometry_snap_changes_nothing_on_a_pose_pair(demo, demo_result):
+    off = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(exact_isometry=False)))
+    assert not demo_result.tracked.exact_isometry
+    np.testing.assert_array_equal(off.dense_map, demo_result.dense_map)
+    assert "exact" not in off.timings and "exact" in demo_result.timings
 
 
 @pytest.mark.slow
@@ -130,8 +146,9 @@ def test_the_paper_preset_gives_the_papers_maps_exactly(demo):
         seed, flips = (part.split("=")[1] for part in key.split(","))
         r = isojax.match(demo[0], tgt, isojax.MatchConfig.paper(seed=int(seed), flips=flips))
         for name, values in maps.items():
-            np.testing.assert_array_equal(getattr(r, name), values, err_msg=f"{key}: {name}")
-        assert r.dense_map is None and r.choice is None
+            got = getattr(r.paper, name) if name in ("perm", "perm_initial") else getattr(r, name)
+            np.testing.assert_array_equal(got, values, err_msg=f"{key}: {name}")
+        assert r.dense_map is None and r.tracked is None
 
 
 def test_paper_only_options_are_refused_by_the_tracked_method_in_one_line():
@@ -150,7 +167,7 @@ def test_a_report_with_a_dense_map_reads_back(tmp_path, demo_result):
     path.write_text(json_text(demo_result.to_dict(dense=True)))
     back = isojax.load_result(path)
     np.testing.assert_array_equal(back.dense_map, demo_result.dense_map)
-    assert back.choice == json.loads(json_text(demo_result.choice)) and back.config == demo_result.config
+    assert back.tracked.choice == json.loads(json_text(demo_result.tracked.choice)) and back.config == demo_result.config
     assert back.ground_truth["dense_mean"] == pytest.approx(demo_result.ground_truth["dense_mean"])
 
 
@@ -161,8 +178,8 @@ def test_match_many_runs_the_tracked_method_like_match(demo):
     for (a, b), r in zip(pairs, many, strict=True):
         one = isojax.match(a, b)
         np.testing.assert_array_equal(r.dense_map, one.dense_map)
-        np.testing.assert_array_equal(r.base_idx_tgt, one.base_idx_tgt)
-        assert r.choice["winner"] == one.choice["winner"]
+        np.testing.assert_array_equal(r.images, one.images)
+        assert r.tracked.winner == one.tracked.winner
 
 
 def _write_off(path, mesh):
@@ -180,7 +197,7 @@ def test_the_cli_writes_the_dense_map_and_exports_the_pair(tmp_path, demo, capsy
     assert main(["match", src, tgt, "-o", str(out), "--dense", "--export", str(tmp_path / "pair"), "-q"]) == 0
     d = json.loads(out.read_text())
     assert len(d["dense_map"]) == demo[0].n_vertices and d["config"]["method"] == "tracked"
-    assert d["base_idx_tgt"] == [d["dense_map"][i] for i in d["base_idx_src"]]
+    assert d["images"] == [d["dense_map"][i] for i in d["base_idx_src"]]
     for name in ("source.ply", "target.ply", "pair.png"):
         assert (tmp_path / "pair" / name).stat().st_size > 0
     import trimesh

@@ -13,7 +13,7 @@ import trimesh
 import isojax
 from isojax import viz
 from isojax.eval.protocol import shuffle_and_move
-from isojax.mesh import inverse_permutation
+from isojax.geometry.mesh import inverse_permutation
 
 
 @pytest.fixture(scope="module")

@@ -24,19 +24,19 @@ _CACHES: dict = {}  # per worker thread: (thread, seed, shuffle, move) -> the ev
 
 def _shape_cache(seed: int, proto: dict):
     """The evaluation's shape cache of this worker thread (threads of one worker never share a `MeshGeodesics`)."""
-    from .evaluation import _ShapeCache
+    from .protocol import ShapeCache
 
     key = (threading.get_ident(), seed, proto["shuffle"], proto["move"])
     if key not in _CACHES or len(_CACHES[key]._c) > 512:  # bounded: a worker holds a few hundred shapes at most
-        _CACHES[key] = _ShapeCache(seed, proto["shuffle"], proto["move"])
+        _CACHES[key] = ShapeCache(seed, proto["shuffle"], proto["move"])
     return _CACHES[key]
 
 
 def _shape_task(role: str, path, config: MatchConfig, proto: dict, seed: int, cache_dir) -> str:
     """Wave 1: one shape's geodesics into the cache. Returns a one-line error, or "" (the chunk tasks then skip
     the shape's pairs with that reason themselves)."""
-    from ..geocache import GeodesicCache
-    from ..many import prepare_shape
+    from ..geometry.geocache import GeodesicCache
+    from ..geometry.shapes import prepare_shape
 
     cache = _shape_cache(seed, proto)
     try:
@@ -53,7 +53,7 @@ def _shape_task(role: str, path, config: MatchConfig, proto: dict, seed: int, ca
 
 def _chunk_task(pairs, config: MatchConfig, proto: dict, seed: int, peers, cache_dir, *shapes_done):
     """Wave 2: `evaluate_chunk` on one chunk; a list of ``(pair, records, reason)``."""
-    from .evaluation import evaluate_chunk
+    from .records import evaluate_chunk
 
     return list(evaluate_chunk(pairs, _shape_cache(seed, proto), config, peers, cache_dir))
 

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import GroundTruthError
-from ..mesh import inverse_permutation
+from ..geometry.mesh import inverse_permutation
 
 __all__ = ["VertexMap", "identity_map", "load_pairs_file", "load_vts_pair", "read_vts", "parse_ground_truth",
            "ground_truth_files", "in_loaded_indices", "true_images", "truth_distances"]

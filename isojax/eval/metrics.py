@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..orientation import Frames, orientation_agreement, tangent_directions
+from ..geometry.orientation import Frames, orientation_agreement, tangent_directions
 from .groundtruth import in_loaded_indices, parse_ground_truth, truth_distances
 
 __all__ = ["FLIP_THRESHOLD", "PairContext", "pair_context", "oracle_perm", "score_map", "truth_scores",
@@ -87,8 +87,8 @@ def oracle_perm(G) -> np.ndarray:
 
 def _isometry(D_src, D_tgt, perm) -> tuple[float, float]:
     """D_iso and v_iso* (Eq. 1-2) by the jitted kernel the method uses, on the padded pair."""
-    from ..batch import pad_pair
-    from ..cost import isometry_measures
+    from ..stages.batch import pad_pair
+    from ..stages.cost import isometry_measures
 
     x = pad_pair(D_src, D_tgt)
     p = np.full(len(x.mask_src), -1, dtype=np.int32)

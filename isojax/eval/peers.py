@@ -18,8 +18,8 @@ from typing import NamedTuple
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from ..assignment import linear_assignment
 from ..errors import ConfigError
+from ..stages.assignment import linear_assignment
 
 __all__ = ["PeerResult", "gromov_wasserstein", "entropic_gromov_wasserstein", "ott_gromov_wasserstein", "zoomout",
            "PEERS", "run_peer"]
@@ -396,7 +396,7 @@ def ott_gromov_wasserstein(D_src, D_tgt, *, mask_src=None, mask_tgt=None, epsilo
     Raises:
       ConfigError: ott-jax missing, or matrices that are not square and finite.
     """
-    from ..soft import check_inputs
+    from ..soft.solver import check_inputs
 
     check_inputs(D_src, D_tgt, mask_src, mask_tgt)
     D_src, D_tgt = np.asarray(D_src, np.float64), np.asarray(D_tgt, np.float64)

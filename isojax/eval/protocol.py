@@ -1,18 +1,33 @@
-"""Honest-evaluation helpers: relabel a target's vertices and move it rigidly, carrying the ground truth along.
+"""The evaluation's protocols: relabel a target's vertices and move it rigidly, carrying the ground truth along.
 
 With the target shuffled and moved, no stage can lean on vertex indices or on the shapes sharing a frame; the
-ground-truth map is permuted with the vertices so scores stay exact.
+ground-truth map is permuted with the vertices so scores stay exact. `PROTOCOLS` names the two protocols, and a
+`ShapeCache` holds each shape of a run once, loaded (and, as a target, shuffled and moved) under one of them.
 """
 
 from __future__ import annotations
 
+import zlib
+from pathlib import Path
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..mesh import Mesh, inverse_permutation, load_mesh
+from ..errors import IsojaxError
+from ..geometry.geodesics import MeshGeodesics
+from ..geometry.mesh import Mesh, inverse_permutation, load_mesh
 from .groundtruth import VertexMap
 
-__all__ = ["shuffle_and_move", "ShuffledTarget"]
+__all__ = ["PROTOCOLS", "shuffle_and_move", "ShuffledTarget", "ShapeCache"]
+
+PROTOCOLS = {
+    # Target shuffled and moved, bases sampled independently on each shape (seeded random rule).
+    "honest": dict(shuffle=True, move=True, sampling="random"),
+    # The paper's protocol: lowest-index sampling, no shuffle, no motion. On same-connectivity pairs the two base sets
+    # then nearly coincide, which is what makes Table 1's low D_ground reachable.
+    "paper": dict(shuffle=False, move=False, sampling="lowest"),
+}
+
 
 
 class ShuffledTarget:
@@ -53,3 +68,35 @@ def shuffle_and_move(target, *, seed: int = 0, shuffle: bool = True, move: bool 
     V = mesh.vertices[order] @ R.T + t
     F = inv[mesh.faces]
     return ShuffledTarget(load_mesh((V, F), name=mesh.name), order, R, t)
+
+
+class ShapeCache:
+    """Geodesics per (shape, protocol): a shape used in many pairs is loaded, shuffled and its rows computed once.
+    A shape that cannot be loaded raises its `IsojaxError` each time it is asked for (it is read once)."""
+
+    def __init__(self, seed: int, shuffle: bool, move: bool):
+        self.seed, self.shuffle, self.move, self._c = seed, shuffle, move, {}
+
+    def _get(self, key, make):
+        if key not in self._c:
+            try:
+                self._c[key] = make()
+            except IsojaxError as e:
+                self._c[key] = e
+        value = self._c[key]
+        if isinstance(value, Exception):
+            raise value
+        return value
+
+    def source(self, path: Path) -> MeshGeodesics:
+        return self._get(("src", path), lambda: MeshGeodesics(load_mesh(path)))
+
+    def target(self, path: Path):
+        def make():
+            if self.shuffle or self.move:
+                st = shuffle_and_move(path, seed=self.seed + zlib.crc32(str(path.name).encode()) % 100_000,
+                                      shuffle=self.shuffle, move=self.move)
+                return MeshGeodesics(st.mesh), st
+            return MeshGeodesics(load_mesh(path)), None
+
+        return self._get(("tgt", path), make)

@@ -8,7 +8,10 @@ and handed with boolean masks to two fused stages:
     refine_stage:   greedy from each of the M initial maps -> D_iso, v_iso* before and after    (Sec. 5.2, Eq. 1-2)
 
 Each is a pure function of ONE padded pair with an explicit candidate axis M (the sign patterns kept); `jax.vmap` over
-stacked padded pairs runs a batch. Padded bases carry no weight anywhere (tested).
+stacked padded pairs runs a batch. Padded bases carry no weight anywhere (tested). `run_stages` is the paper's stage
+sequence on one pair, spectral -> an initial matching of each candidate -> greedy, written once for both methods (the
+paper's method, and every hypothesis of the tracked one); `isojax.paper.engine` runs the same three per-pair calls
+batched over many pairs.
 """
 
 from __future__ import annotations
@@ -20,14 +23,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .assignment import combined_cost, l2_cost
+from .._timing import no_timer
+from ..config import GreedyOptions, SpectralOptions
+from .assignment import combined_cost, hungarian, l2_cost
 from .cost import isometry_measures
 from .embedding import spectral_embedding
 from .greedy import greedy
 from .signflip import sign_flip_scores, sign_patterns
 
 __all__ = ["BUCKET", "bucket_size", "pad", "PaddedPair", "pad_pair", "SpectralOutput", "spectral_stage",
-           "Candidates", "refine_stage"]
+           "Candidates", "refine_stage", "hungarian_all", "run_stages"]
 
 #: Padded sizes are multiples of this.
 BUCKET = 16
@@ -180,3 +185,35 @@ def refine_stage(D_src, D_tgt, perm_initial, mask_src, mask_tgt, *, neighbor_cut
     iso = jax.vmap(isometry_measures, in_axes=(None, None, 0, None))(D_src, D_tgt, g.perm, mask_src)
     return Candidates(perm_initial, g.perm, iso0.d_iso, iso.d_iso, iso0.v_iso_max, iso.v_iso_max, g.d_iso_trace,
                       g.n_sweeps, g.converged)
+
+
+def hungarian_all(cost, mask_src, mask_tgt) -> jax.Array:
+    """Sec. 5.1 for each candidate: ``[M, P]`` int32 Hungarian matchings of ``[M, P, P]`` costs (optax's, vmapped)."""
+    return jax.vmap(hungarian, in_axes=(0, None, None))(cost, mask_src, mask_tgt)
+
+
+def run_stages(pair: PaddedPair, kappa, cutoff: float, spectral: SpectralOptions, greedy_options: GreedyOptions, *,
+               assign=None, timer=no_timer) -> tuple[SpectralOutput, Candidates]:
+    """The paper's stage sequence on one padded pair (Sec. 4-5): `spectral_stage`, an initial matching of each of
+    its M candidate costs, `refine_stage` from each.
+
+    Args:
+      pair: the `PaddedPair`; kappa: its ``[P, P]`` curvature term, or None.
+      cutoff: the base-neighbor radius (`MatchConfig.neighbor_cutoff`).
+      spectral, greedy_options: the static options (`MatchConfig.spectral_options`, `MatchConfig.greedy_options`).
+      assign: ``assign(cost [M, P, P], pair) -> [M, P]`` initial maps; default: `hungarian_all`.
+      timer: a `StageTimer` for the ``spectral``, ``assignment`` and ``greedy`` stages (default: none).
+
+    Returns:
+      ``(spectral_output, candidates)`` as NumPy arrays.
+    """
+    with timer("spectral"):
+        spec = spectral_stage(pair.D_src, pair.D_tgt, pair.mask_src, pair.mask_tgt, kappa, **spectral._asdict())
+        spec = SpectralOutput(*(np.asarray(x) for x in spec))
+    with timer("assignment"):
+        perm0 = hungarian_all(spec.cost, pair.mask_src, pair.mask_tgt) if assign is None else assign(spec.cost, pair)
+        perm0 = np.asarray(perm0)
+    with timer("greedy"):
+        out = refine_stage(pair.D_src, pair.D_tgt, perm0, pair.mask_src, pair.mask_tgt, neighbor_cutoff=cutoff,
+                           **greedy_options._asdict())
+    return spec, Candidates(*(np.asarray(x) for x in out))

@@ -1,4 +1,5 @@
-"""Vertex-level refinement and the dense map (jitted JAX, one pair, static shapes; NumPy only at the edges).
+"""Vertex-level refinement and the dense map: jitted kernels (JAX, one pair, static shapes) and the NumPy steps of
+the tracked method that drive them.
 
 A base-to-base map cannot beat the sampling floor (about 0.47r): each source base's true image lies somewhere between
 the independently sampled target bases. Three kernels take a chosen hypothesis from matched bases to every vertex:
@@ -12,6 +13,8 @@ the independently sampled target bases. Three kernels take a chosen hypothesis f
                       hypothesis it started from)
 
 and `spectral_residual` / `local_rigidity` score a dense map without ground truth (the choice among hypotheses).
+`exact_votes` / `exact_dense` snap a map onto an exact isometry (a relabelled copy). The NumPy side pads once
+(`fine_landmarks`, `zoomout_inputs`) and runs the loops: `refine_images`, `dense_map`, `snap_exact`.
 Every kernel is written for ONE pair; padded rows carry a mask or a prohibitive distance. Static arguments (candidate
 counts, batch sizes, ZoomOut's schedule) and array shapes trigger recompilation: vertex counts are padded to
 `vertex_bucket` so meshes of similar size share compiled code.
@@ -29,7 +32,8 @@ from scipy.spatial import cKDTree
 
 __all__ = ["VERTEX_BUCKET", "vertex_bucket", "RefineResult", "anchor_weights", "refine_vertices", "trilaterate",
            "exact_votes", "exact_dense", "candidate_count", "target_neighborhoods", "zoomout_local", "functional_map",
-           "spectral_residual", "local_rigidity"]
+           "spectral_residual", "local_rigidity", "Landmarks", "fine_landmarks", "refine_images", "ZoomOutInputs",
+           "zoomout_inputs", "dense_map", "snap_exact"]
 
 #: Vertex counts are padded to a multiple of this for the dense kernels (FAUST's 4998-5003 vertices share one size).
 VERTEX_BUCKET = 512
@@ -304,3 +308,154 @@ def local_rigidity(P: np.ndarray, Q: np.ndarray, nbr_mask: np.ndarray) -> np.nda
     S = S.copy()
     S[:, -1] *= np.sign(np.linalg.det(U @ Vt))
     return np.sqrt(np.maximum(pp + qq - 2.0 * S.sum(1), 0.0) / cnt)
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+# The NumPy side: inputs padded once, the loops around the kernels
+
+
+class Landmarks(NamedTuple):
+    """The fine source bases as the dense stage's landmarks, padded once.
+
+    Attributes:
+      base_idx: ``[n]`` the fine source bases (loaded-mesh vertices).
+      rows: ``[n, nv]`` float64 normalised distances from each to every source vertex.
+      rows_padded: ``[P, Vs]`` the same padded (JAX's default float; far, 10, outside the real block).
+      D: ``[P, P]`` their normalised distances (the fine level's padded ``D_src``); mask: ``[P]`` real landmarks.
+      n_tgt: target vertex count; size_tgt: its padded count (`vertex_bucket`).
+    """
+
+    base_idx: np.ndarray
+    rows: np.ndarray
+    rows_padded: jax.Array
+    D: jax.Array
+    mask: np.ndarray
+    n_tgt: int
+    size_tgt: int
+
+    @property
+    def n(self) -> int:
+        return len(self.base_idx)
+
+    @property
+    def size(self) -> int:
+        return int(self.D.shape[0])
+
+    def target_rows(self, geo_tgt, images) -> jax.Array:
+        """``[P, Vt_padded]`` normalised target rows from ``images`` (``[n]`` vertices; padding far, 1e3)."""
+        return jnp.asarray(_pad(geo_tgt.normalized_rows(images), (self.size, self.size_tgt), self.D.dtype, 1e3))
+
+
+def _pad(A, shape, dtype=None, fill=0) -> np.ndarray:
+    out = np.full(shape, fill, dtype=np.asarray(A).dtype if dtype is None else dtype)
+    out[tuple(slice(0, k) for k in np.shape(A))] = A
+    return out
+
+
+def fine_landmarks(geo_src, geo_tgt, fine) -> Landmarks:
+    """The `Landmarks` of a fine `isojax.tracked.hypotheses.Level` (Dijkstra rows from its source bases)."""
+    dt = fine.pair.D_src.dtype
+    rows = geo_src.normalized_rows(fine.b_src.base_idx)
+    padded = jnp.asarray(_pad(rows, (fine.pair.size, vertex_bucket(geo_src.n_vertices)), dt, 10.0))
+    return Landmarks(fine.b_src.base_idx, rows, padded, jnp.asarray(fine.pair.D_src), np.asarray(fine.pair.mask_src),
+                     geo_tgt.n_vertices, vertex_bucket(geo_tgt.n_vertices))
+
+
+def refine_images(geo_tgt, lm: Landmarks, images: np.ndarray, matched: np.ndarray, *, rounds: int,
+                  scale: float) -> np.ndarray:
+    """Up to ``rounds`` rounds of `refine_vertices` (each with fresh Dijkstra rows from the moved images) of the
+    landmarks' ``[n]`` target vertices ``images``; ``matched``: ``[P]`` which landmarks have an image. Stops early
+    when a round moves nothing. Returns the refined ``[n]`` images."""
+    ok = jnp.asarray(matched)
+    W = anchor_weights(lm.D, ok, scale)
+    img = np.asarray(images, dtype=np.int64)
+    for _ in range(rounds):
+        new = np.asarray(refine_vertices(lm.target_rows(geo_tgt, img), lm.D, W, ok).img, np.int64)[: lm.n]
+        moved = np.where(matched[: lm.n], new, img)
+        if np.array_equal(moved, img):
+            break
+        img = moved
+    return img
+
+
+class ZoomOutInputs(NamedTuple):
+    """What `zoomout_local` needs of a pair besides the initial map, padded once (JAX's default float).
+
+    Attributes:
+      phi_src, mass_src, phi_tgt: padded eigenvectors and lumped areas (`isojax.geometry.laplacian.Spectrum`).
+      neighbors: ``[Vt_padded, n_nb]`` target neighbourhoods (`target_neighborhoods`).
+      subsample: the source vertices searched during the iterations (a static length; repeats are harmless).
+    """
+
+    phi_src: jax.Array
+    mass_src: jax.Array
+    phi_tgt: jax.Array
+    neighbors: jax.Array
+    subsample: jax.Array
+
+
+def zoomout_inputs(spec_src, spec_tgt, V_tgt: np.ndarray, *, n_neighbors: int, n_subsample: int, seed: int,
+                   dtype) -> ZoomOutInputs:
+    """`ZoomOutInputs` of two spectra: the target's 3D neighbourhoods, a seeded subsample of source vertices."""
+    nv, nvt = len(spec_src.mass), len(spec_tgt.mass)
+    Vs, Vt = vertex_bucket(nv), vertex_bucket(nvt)
+    nb = target_neighborhoods(V_tgt, n_neighbors)
+    rng = np.random.default_rng(seed)
+    sub = np.arange(nv) if n_subsample >= nv else np.sort(rng.choice(nv, n_subsample, replace=False))
+    return ZoomOutInputs(
+        phi_src=jnp.asarray(_pad(spec_src.evecs, (Vs, spec_src.evecs.shape[1]), dtype)),
+        mass_src=jnp.asarray(_pad(spec_src.mass, (Vs,), dtype)),
+        phi_tgt=jnp.asarray(_pad(spec_tgt.evecs, (Vt, spec_tgt.evecs.shape[1]), dtype)),
+        neighbors=jnp.asarray(_pad(nb, (Vt, nb.shape[1]))),
+        subsample=jnp.asarray(_pad(sub, (min(n_subsample, Vs),), fill=int(sub[0]))))
+
+
+def dense_map(lm: Landmarks, tgt_rows: jax.Array, matched: np.ndarray, zo: ZoomOutInputs, *, k: int, n_cand: int,
+              eps: float, schedule: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """A dense map from matched landmarks: `trilaterate`, then `zoomout_local` near each image.
+
+    Args:
+      lm: the landmarks; tgt_rows: ``[P, Vt_padded]`` target rows from their images (`Landmarks.target_rows`);
+      matched: ``[P]`` which landmarks have an image.
+      zo: `ZoomOutInputs`; k, n_cand, eps: as `trilaterate`; schedule: ZoomOut's (k_init, k_final, step).
+
+    Returns:
+      ``(dense [nv] int64, C [k_final, k_final] float64)``: the map and its functional map.
+    """
+    img0 = trilaterate(lm.rows_padded, tgt_rows, jnp.asarray(matched), lm.D, k=k, n_cand=n_cand, eps=eps)[0]
+    img, C = zoomout_local(zo.phi_src, zo.mass_src, zo.phi_tgt, zo.neighbors, img0, zo.subsample, k_init=schedule[0],
+                           k_final=schedule[1], step=schedule[2])
+    return np.asarray(img, dtype=np.int64)[: lm.rows.shape[1]], np.asarray(C, dtype=np.float64)
+
+
+def snap_exact(geo_tgt, dense: np.ndarray, lm: Landmarks, *, k: int, n_cand: int,
+               tol: float) -> tuple[np.ndarray, bool]:
+    """A dense map snapped to an exact isometry where the pair is one.
+
+    When at least a quarter of the landmarks' image distances agree with the source's to ``tol``, the landmarks'
+    images are moved by `exact_votes` (a majority of exactly placed points outvotes a wrongly placed limb) and every
+    vertex by `exact_dense`. On any other pair nothing agrees that closely and the map is returned unchanged, at the
+    cost of one Dijkstra row per landmark.
+
+    Returns:
+      ``(map, snapped)``: the map, and whether the pair was found to be an exact isometry (and the map snapped).
+    """
+    img = dense[lm.base_idx]
+    n = lm.n
+    m = lm.mask[:n]
+    D = np.asarray(lm.D)[:n, :n]
+    for _ in range(2):
+        rows = geo_tgt.normalized_rows(img)
+        agree = np.abs(rows[:, img] - D) < tol
+        pairs = m[:, None] & m[None, :] & ~np.eye(n, dtype=bool)
+        if agree[pairs].mean() < 0.25:
+            return dense, False
+        R = lm.target_rows(geo_tgt, img)
+        best, votes, now = (np.asarray(x) for x in exact_votes(R, lm.D, jnp.asarray(lm.mask), tol))
+        move = (votes[:n] >= 0.5 * (m.sum() - 1)) & (votes[:n] > now[:n])
+        if not move.any():
+            break
+        img = np.where(move, best[:n].astype(np.int64), img)
+    out = exact_dense(lm.rows_padded, lm.target_rows(geo_tgt, img), jnp.asarray(lm.mask), lm.D,
+                      jnp.asarray(_pad(dense, (lm.rows_padded.shape[1],)), jnp.int32), k=k, n_cand=n_cand, tol=tol)
+    return np.asarray(out, dtype=np.int64)[: len(dense)], True

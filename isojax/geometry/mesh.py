@@ -18,7 +18,7 @@ import scipy.sparse
 import scipy.sparse.csgraph
 import trimesh
 
-from .errors import ComponentError, MeshError, MeshFileError, NonManifoldError
+from ..errors import ComponentError, MeshError, MeshFileError, NonManifoldError
 
 __all__ = ["Mesh", "load_mesh", "edge_graph", "inverse_permutation"]
 

@@ -3,6 +3,7 @@
 A base is chosen among the unmarked vertices, every vertex within r of it is marked (a Dijkstra cut off at r), and
 this repeats until no vertex is unmarked. Bases are therefore more than r apart and their patches (which may overlap)
 cover the surface. Hands `Bases` (indices, radius, patch members) to the distance matrix and the curvature term.
+`sample_pair` samples both shapes of a pair as a `MatchConfig` says, each on its own (seeds from `Seeds`).
 """
 
 from __future__ import annotations
@@ -14,10 +15,12 @@ from typing import Literal
 
 import numpy as np
 
-from .errors import ConfigError
+from ..config import MatchConfig
+from ..errors import ConfigError
 from .geodesics import MeshGeodesics
 
-__all__ = ["Bases", "sample_bases", "bases_for_count", "bases_from_vertices", "min_radius"]
+__all__ = ["Bases", "sample_bases", "bases_for_count", "bases_from_vertices", "min_radius", "sample_pair",
+           "sample_source", "sample_target", "given_bases"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -216,3 +219,48 @@ def bases_from_vertices(geo: MeshGeodesics, base_idx, radius: float) -> Bases:
     indptr = np.concatenate([[0], np.cumsum([len(p) for p in patches])]).astype(np.int64)
     indices = np.concatenate(patches).astype(np.int64) if patches else np.zeros(0, np.int64)
     return Bases(base_idx=base_idx, radius=float(radius), patch_indptr=indptr, patch_indices=indices, rule="given")
+
+
+def sample_pair(geo_src, geo_tgt, config: MatchConfig) -> tuple[Bases, Bases]:
+    """Base vertices on both shapes (Sec. 3): the source's by ``config.radius`` (or ``n_bases``), the target's with
+    the same radius, each shape sampled on its own."""
+    b_src = sample_source(geo_src, config)
+    return b_src, sample_target(geo_tgt, b_src.radius, config)
+
+
+def sample_source(geo_src, config: MatchConfig) -> Bases:
+    """The source's half of `sample_pair`: bases by ``config.radius`` (or ``n_bases``), seed `Seeds.source`."""
+    need = config.k + 1  # the embedding needs more bases than eigenvectors
+    seed = config.seeds.source
+    if config.n_bases is not None:
+        return bases_for_count(geo_src, config.n_bases, rule=config.sampling, seed=seed, min_bases=need)
+    return sample_bases(geo_src, config.radius, rule=config.sampling, seed=seed, min_bases=need)
+
+
+def sample_target(geo_tgt, radius: float, config: MatchConfig) -> Bases:
+    """The target's half of `sample_pair`: the source's radius, independent choices (seed `Seeds.target`), as the
+    paper samples each shape on its own."""
+    return sample_bases(geo_tgt, radius, rule=config.sampling, seed=config.seeds.target, min_bases=config.k + 1)
+
+
+def given_bases(geo_src, geo_tgt, bases, config: MatchConfig) -> tuple[Bases, Bases]:
+    """`Bases` at given ``(source_vertices, target_vertices)`` (input files' vertex order), checked."""
+    if not (isinstance(bases, (tuple, list)) and len(bases) == 2):
+        raise ConfigError(f"bases= {type(bases).__name__}: not a pair; pass (source_vertices, target_vertices), two "
+                          "1-D integer arrays")
+    out = []
+    for geo, idx in zip((geo_src, geo_tgt), bases, strict=True):
+        try:
+            idx = np.asarray(idx)
+        except (ValueError, TypeError):
+            idx = None
+        # Refused, not truncated or flattened: a float or 2-D array is almost always a mistake (coordinates, a pair).
+        if idx is None or idx.ndim != 1 or (idx.size and idx.dtype.kind not in "iu"):
+            what = "not an array" if idx is None else f"shape {idx.shape}, dtype {idx.dtype}"
+            raise ConfigError(f"{geo.mesh.name}: the given base vertices ({what}) are not a 1-D array of integer "
+                              "vertex indices; pass e.g. np.array([0, 17, 42]) for each shape")
+        out.append(bases_from_vertices(geo, geo.mesh.from_file_index(idx, what="base vertex"), config.radius))
+    if min(b.n for b in out) <= config.k:
+        raise ConfigError(f"{min(b.n for b in out)} given bases is too few for a {config.k}-dimensional embedding; "
+                          f"give at least {config.k + 1} on each shape (or lower k)")
+    return out[0], out[1]

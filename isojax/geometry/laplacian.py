@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from .errors import IsojaxError
+from ..errors import IsojaxError
 
 __all__ = ["Spectrum", "cotangent_laplacian", "spectrum", "wks_energies", "wks", "mean_curvature"]
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._files import atomic_write
+from .._files import atomic_write
 from .sampling import Bases
 
 __all__ = ["FORMAT", "CacheWarning", "mesh_key", "ShapeState", "GeodesicCache"]

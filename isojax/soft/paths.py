@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.sparse import csgraph
 
-from .geodesics import MeshGeodesics
+from ..geometry.geodesics import MeshGeodesics
 
 __all__ = ["TreePaths", "tree_paths", "path_lengths"]
 

@@ -15,12 +15,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .assignment import hungarian, l2_cost
-from .cost import d_iso as _d_iso
-from .embedding import spectral_embedding
-from .errors import ConfigError
-from .greedy import greedy
-from .signflip import sign_flip_scores, sign_patterns
+from ..errors import ConfigError
+from ..stages.assignment import hungarian, l2_cost
+from ..stages.cost import d_iso as _d_iso
+from ..stages.embedding import spectral_embedding
+from ..stages.greedy import greedy
+from ..stages.signflip import sign_flip_scores, sign_patterns
 
 __all__ = [
     "Loss",

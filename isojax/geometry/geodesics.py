@@ -14,8 +14,8 @@ import operator
 import numpy as np
 from scipy.sparse import csgraph
 
+from ..errors import ConfigError
 from . import _dijkstra_worker
-from .errors import ConfigError
 from .mesh import Mesh, edge_graph, load_mesh
 
 __all__ = ["MeshGeodesics", "geodesic_distances"]

@@ -1,12 +1,13 @@
-"""Candidate maps tracked coarse to fine (after Sahillioglu & Yemez, CGF 2013): build, carry, prune, choose.
+"""Candidate maps tracked coarse to fine (after Sahillioglu & Yemez, CGF 2013): build, carry, prune.
 
     coarse bases (r)    M lowest-L sign patterns -> Hungarian -> greedy (one vmapped call per stage)  `build_coarse`
     fine bases (r / 2)  each hypothesis predicts the fine map from its coarse matches,
                         Hungarian + greedy at the fine level (vmapped over hypotheses)               `carry_to_fine`
     prune               orientation at the fine level (mirrors), duplicates, the best few by fine D_iso     `prune`
-    choose              at the dense level, from the survivors' dense maps (`isojax.tracked`)             `choose`
 
-No ground truth enters anywhere. The jitted kernels are those of `isojax.batch`, written for one pair with masks; the
+The choice among the survivors is made at the dense level (`isojax.tracked.choice`).
+
+No ground truth enters anywhere. The jitted kernels are those of `isojax.stages`, written for one pair with masks; the
 hypothesis axis is their candidate axis. A `Level` is one sampling of both shapes; `Hypotheses` holds the M candidate
 maps of one level with their measures.
 """
@@ -19,14 +20,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .assignment import hungarian
-from .batch import PaddedPair, pad, pad_pair, refine_stage, spectral_stage
-from .config import MatchConfig
-from .orientation import neighbor_triples, orientation_agreement, tangent_directions
-from .sampling import Bases
+from ..config import MatchConfig
+from ..geometry.orientation import neighbor_triples, orientation_agreement, tangent_directions
+from ..geometry.sampling import Bases, sample_bases
+from ..stages.batch import Candidates, PaddedPair, hungarian_all, pad, pad_pair, refine_stage, run_stages
 
-__all__ = ["Level", "make_level", "Hypotheses", "build_coarse", "fine_prediction_cost", "carry_to_fine",
-           "orientation_of", "prune", "ChoiceReport", "choose"]
+__all__ = ["Level", "make_level", "fine_bases", "Hypotheses", "build_coarse", "fine_prediction_cost", "carry_to_fine",
+           "orientation_of", "prune"]
 
 
 class Level(NamedTuple):
@@ -81,33 +81,34 @@ class Hypotheses(NamedTuple):
     score: np.ndarray
 
 
-def _greedy(level: Level, perm0, config: MatchConfig, pattern, score) -> Hypotheses:
-    p = level.pair
-    out = refine_stage(p.D_src, p.D_tgt, jnp.asarray(perm0, jnp.int32), p.mask_src, p.mask_tgt,
-                       neighbor_cutoff=config.neighbor_cutoff(level.radius), tol=config.tol, mode=config.greedy,
-                       moves=config.moves, max_sweeps=config.max_sweeps, max_neighbors=config.max_neighbors,
-                       max_ties=config.max_ties)
+def _hypotheses(level: Level, cands: Candidates, pattern, score) -> Hypotheses:
     n = level.n
-    return Hypotheses(np.asarray(out.perm)[:, :n].astype(np.int64),
-                      np.asarray(out.perm_initial)[:, :n].astype(np.int64),
-                      np.asarray(out.d_iso, np.float64), np.asarray(out.d_iso_initial, np.float64),
+    return Hypotheses(np.asarray(cands.perm)[:, :n].astype(np.int64),
+                      np.asarray(cands.perm_initial)[:, :n].astype(np.int64),
+                      np.asarray(cands.d_iso, np.float64), np.asarray(cands.d_iso_initial, np.float64),
                       np.asarray(pattern), np.asarray(score, np.float64))
 
 
 def build_coarse(level: Level, config: MatchConfig) -> tuple[Hypotheses, np.ndarray]:
-    """The ``config.hypotheses`` lowest-L sign patterns of the spectral embedding (Sec. 4), each through Hungarian
-    and greedy (Sec. 5), all in one vmapped call per stage.
+    """The M = `MatchConfig.n_hypotheses` lowest-L sign patterns of the spectral embedding (Sec. 4), each through
+    Hungarian and greedy (Sec. 5): `isojax.stages.batch.run_stages` with M candidates, one vmapped call per stage.
 
     Returns:
       ``(hypotheses, sign_scores)``: the hypotheses and L of every one of the 2^k patterns.
     """
-    p = level.pair
-    spec = spectral_stage(p.D_src, p.D_tgt, p.mask_src, p.mask_tgt, None, tuple(map(float, config.curvature_weights)),
-                          sigma=config.sigma, k=config.k, n_candidates=min(config.hypotheses, 2**config.k),
-                          chunk=config.sign_chunk)
-    perm0 = jax.vmap(hungarian, in_axes=(0, None, None))(spec.cost, p.mask_src, p.mask_tgt)
+    spec, cands = run_stages(level.pair, None, config.neighbor_cutoff(level.radius),
+                             config.spectral_options(n_candidates=config.n_hypotheses), config.greedy_options())
     patterns, scores = np.asarray(spec.patterns), np.asarray(spec.scores, np.float64)
-    return _greedy(level, perm0, config, patterns, scores[patterns]), scores
+    return _hypotheses(level, cands, patterns, scores[patterns]), scores
+
+
+def fine_bases(geo_src, geo_tgt, radius: float, config: MatchConfig) -> tuple[Bases, Bases]:
+    """The fine level's bases: each shape sampled on its own at ``tracked.fine_factor`` times the coarse ``radius``
+    (seeds `Seeds.fine_source` and `Seeds.fine_target`)."""
+    opts, seeds = config.tracked, config.seeds
+    r1 = radius * opts.fine_factor
+    return (sample_bases(geo_src, r1, rule=config.sampling, seed=seeds.fine_source, min_bases=opts.min_fine_bases),
+            sample_bases(geo_tgt, r1, rule=config.sampling, seed=seeds.fine_target, min_bases=opts.min_fine_bases))
 
 
 @jax.jit
@@ -140,8 +141,11 @@ def carry_to_fine(geo_src, geo_tgt, coarse: Level, fine: Level, hyp: Hypotheses,
     perm_c[:, : coarse.n] = hyp.perm
     C = jax.vmap(fine_prediction_cost, in_axes=(None, None, 0, None, None))(
         S_fc, T_fc, jnp.asarray(perm_c), coarse.pair.mask_src, fine.pair.mask_tgt)
-    perm0 = jax.vmap(hungarian, in_axes=(0, None, None))(C, fine.pair.mask_src, fine.pair.mask_tgt)
-    return _greedy(fine, perm0, config, hyp.pattern, hyp.score)
+    p = fine.pair
+    perm0 = hungarian_all(C, p.mask_src, p.mask_tgt)
+    cands = refine_stage(p.D_src, p.D_tgt, perm0, p.mask_src, p.mask_tgt,
+                         neighbor_cutoff=config.neighbor_cutoff(fine.radius), **config.greedy_options()._asdict())
+    return _hypotheses(fine, cands, hyp.pattern, hyp.score)
 
 
 def orientation_of(geo_src, geo_tgt, level: Level, hyp: Hypotheses, config: MatchConfig) -> np.ndarray:
@@ -180,50 +184,3 @@ def prune(level: Level, hyp: Hypotheses, orientation: np.ndarray, *, keep: int, 
         if len(kept) == keep:
             break
     return np.asarray(kept, dtype=np.int64)
-
-
-class ChoiceReport(NamedTuple):
-    """Which hypothesis won, against which runner-up, by how much (no ground truth).
-
-    Attributes:
-      winner, runner_up: hypothesis indices (runner_up -1 when only one survived pruning).
-      margin: the runner-up's score minus the winner's (0 when alone); below about 0.05 the pair is ambiguous.
-      scores: ``{hypothesis: score}`` of the survivors (lower is better).
-      terms: ``{hypothesis: {term: value}}``, the evidence each score was built from.
-      survivors: hypotheses that reached the choice.
-    """
-
-    winner: int
-    runner_up: int
-    margin: float
-    scores: dict
-    terms: dict
-    survivors: list
-
-    def to_dict(self) -> dict:
-        return dict(winner=self.winner, runner_up=self.runner_up, margin=self.margin,
-                    scores={str(k): v for k, v in self.scores.items()},
-                    terms={str(k): v for k, v in self.terms.items()}, survivors=list(self.survivors))
-
-
-def choose(terms: dict, weights: dict, survivors) -> ChoiceReport:
-    """Each survivor's evidence combined into one score; the lowest wins.
-
-    Each term is made relative to its best value among the survivors (``t / min t - 1``: 0 for the best, 0.1 for 10%
-    worse), so terms of different units combine; the score is the weighted sum of those relative excesses.
-
-    Args:
-      terms: ``{hypothesis: {term: value}}`` (lower is better for every term).
-      weights: ``{term: weight}``; terms missing from it are reported but not scored.
-      survivors: the hypotheses scored.
-    """
-    survivors = [int(s) for s in survivors]
-    if len(survivors) == 1:
-        s = survivors[0]
-        return ChoiceReport(s, -1, 0.0, {s: 0.0}, {s: terms[s]}, survivors)
-    best = {t: min(terms[s][t] for s in survivors) for t in weights}
-    scores = {s: float(sum(w * (terms[s][t] / max(best[t], 1e-12) - 1.0) for t, w in weights.items()))
-              for s in survivors}
-    ranked = sorted(survivors, key=lambda s: scores[s])
-    return ChoiceReport(ranked[0], ranked[1], float(scores[ranked[1]] - scores[ranked[0]]), scores,
-                        {s: terms[s] for s in survivors}, survivors)

@@ -1,0 +1,110 @@
+"""The tracked method's choice among its surviving hypotheses, made at the dense level without ground truth.
+
+    evidence   per survivor's dense map: spectral residual, functional-map commutativity, local rigidity, and the
+               WKS and mean-curvature disagreement of each vertex with its image (lower is better for each)
+    choose     each term made relative to the best survivor, weighted (`isojax.config.ChoiceWeights`), summed;
+               the lowest wins, the runner-up and the margin are reported
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..config import ChoiceWeights, MatchConfig
+from ..geometry.laplacian import mean_curvature, wks, wks_energies
+from .dense import ZoomOutInputs, local_rigidity, spectral_residual
+
+__all__ = ["evidence", "ChoiceReport", "choose"]
+
+
+def evidence(geo_src, geo_tgt, spec_src, spec_tgt, landmark_rows: np.ndarray, zo: ZoomOutInputs, dense_maps,
+             functional_maps, radius: float, config: MatchConfig) -> list[dict]:
+    """Per survivor: the dense-level terms the choice weighs (lower is better for each).
+
+    Args:
+      geo_src, geo_tgt: the shapes; spec_src, spec_tgt: their `Spectrum`.
+      landmark_rows: ``[n, nv]`` normalised distances from the fine source bases to every source vertex (the
+        rigidity's neighbourhoods: the probes within ``tracked.rigidity_radius`` r of each base).
+      zo: the padded spectra (`ZoomOutInputs`); dense_maps: ``[nv]`` maps (loaded indices) and functional_maps:
+        their ``[k, k]`` functional maps, one per survivor.
+      radius: the coarse patch radius r.
+      config: its ``tracked`` options and seed (`Seeds.probes`).
+    """
+    opts = config.tracked
+    nv = geo_src.n_vertices
+    Vs, Vt = geo_src.mesh.vertices / geo_src.diameter, geo_tgt.mesh.vertices / geo_tgt.diameter
+    probe = np.sort(np.random.default_rng(config.seeds.probes).choice(nv, min(nv, opts.probes), replace=False))
+    nbr_mask = landmark_rows[:, probe] < opts.rigidity_radius * radius
+    k_final = opts.zoomout[1]
+    lam_s, lam_t = spec_src.evals[:k_final], spec_tgt.evals[:k_final]
+    energies, sigma = wks_energies(spec_src, spec_tgt, opts.wks_energies)
+    w_s, w_t = np.log(wks(spec_src, energies, sigma) + 1e-300), np.log(wks(spec_tgt, energies, sigma) + 1e-300)
+    H_s, H_t = mean_curvature(geo_src.mesh), mean_curvature(geo_tgt.mesh)
+    area = spec_src.mass / spec_src.mass.sum()
+    out = []
+    for d, C in zip(dense_maps, functional_maps, strict=True):
+        img = np.zeros(zo.phi_src.shape[0], dtype=np.int64)
+        img[: len(d)] = d
+        comm = np.linalg.norm(lam_s[:, None] * C - C * lam_t[None, :]) / max(np.linalg.norm(C), 1e-300) / lam_s[-1]
+        out.append(dict(
+            spectral=float(spectral_residual(zo.phi_src, zo.mass_src, zo.phi_tgt, jnp.asarray(img, jnp.int32),
+                                             k=opts.spectral_k)),
+            commutativity=float(comm),
+            rigidity=float(np.mean(local_rigidity(Vs[probe], Vt[d[probe]], nbr_mask))),
+            wks=float(area @ np.abs(w_s - w_t[d]).mean(axis=1)),
+            curvature=float(area @ np.abs(H_s - H_t[d]))))
+    return out
+
+
+class ChoiceReport(NamedTuple):
+    """Which hypothesis won, against which runner-up, by how much (no ground truth).
+
+    Attributes:
+      winner, runner_up: hypothesis indices (runner_up -1 when only one survived pruning).
+      margin: the runner-up's score minus the winner's (0 when alone); below about 0.05 the pair is ambiguous.
+      scores: ``{hypothesis: score}`` of the survivors (lower is better).
+      terms: ``{hypothesis: {term: value}}``, the evidence each score was built from.
+      survivors: hypotheses that reached the choice.
+    """
+
+    winner: int
+    runner_up: int
+    margin: float
+    scores: dict
+    terms: dict
+    survivors: list
+
+    def to_dict(self) -> dict:
+        return dict(winner=self.winner, runner_up=self.runner_up, margin=self.margin,
+                    scores={str(k): v for k, v in self.scores.items()},
+                    terms={str(k): v for k, v in self.terms.items()}, survivors=list(self.survivors))
+
+
+def choose(terms: dict, weights: ChoiceWeights | dict, survivors) -> ChoiceReport:
+    """Each survivor's evidence combined into one score; the lowest wins.
+
+    Each term is made relative to its best value among the survivors (``t / min t - 1``: 0 for the best, 0.1 for 10%
+    worse), so terms of different units combine; the score is the weighted sum of those relative excesses.
+
+    Args:
+      terms: ``{hypothesis: {term: value}}`` (lower is better for every term).
+      weights: `ChoiceWeights` or ``{term: weight}``; terms missing from it (or weighted 0) are reported but not
+        scored.
+      survivors: the hypotheses scored.
+    """
+    if isinstance(weights, ChoiceWeights):
+        weights = weights.as_dict()
+    weights = {t: w for t, w in weights.items() if w}
+    survivors = [int(s) for s in survivors]
+    if len(survivors) == 1:
+        s = survivors[0]
+        return ChoiceReport(s, -1, 0.0, {s: 0.0}, {s: terms[s]}, survivors)
+    best = {t: min(terms[s][t] for s in survivors) for t in weights}
+    scores = {s: float(sum(w * (terms[s][t] / max(best[t], 1e-12) - 1.0) for t, w in weights.items()))
+              for s in survivors}
+    ranked = sorted(survivors, key=lambda s: scores[s])
+    return ChoiceReport(ranked[0], ranked[1], float(scores[ranked[1]] - scores[ranked[0]]), scores,
+                        {s: terms[s] for s in survivors}, survivors)

@@ -1,0 +1,118 @@
+"""The default method, on one screen: symmetric flips resolved by tracking hypotheses coarse to fine, then every
+vertex given an image. It goes beyond the paper (whose method stays `MatchConfig.paper()`, in `isojax.paper`).
+
+    coarse bases (r)     M hypotheses: lowest-L sign patterns -> Hungarian -> greedy          (hypotheses)
+    fine bases (r / 2)   each hypothesis carried down: predicted map -> Hungarian -> greedy    (hypotheses)
+    prune                fine-level orientation (mirrors), duplicates, the best few by D_iso   (hypotheses)
+    per survivor         vertex-level refinement of its fine matches, dense map by local
+                         trilateration, then ZoomOut restricted to local candidates           (dense)
+    choose               at the dense level: spectral residual, functional-map commutativity,
+                         local rigidity, WKS and mean-curvature agreement (no ground truth)    (choice)
+    exact isometry       a relabelled copy is detected and the map snapped to it               (dense)
+    result               the winner's dense map; its images of the coarse bases
+
+Every knob is in ``config.tracked`` (`isojax.config.TrackedOptions`), every seed in ``config.seeds``. Inputs are two
+`MeshGeodesics`; every Dijkstra row comes from them (scipy, float64, cast once at the JAX boundary).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from .._timing import no_timer
+from ..config import MatchConfig
+from ..geometry.laplacian import spectrum
+from ..geometry.orientation import neighbor_triples, orientation_agreement, tangent_directions
+from ..result import MatchResult, TrackedDetails
+from ..stages.batch import pad_pair
+from ..stages.cost import isometry_measures
+from ..stages.signflip import sign_patterns
+from .choice import ChoiceReport, choose, evidence
+from .dense import candidate_count, dense_map, fine_landmarks, refine_images, snap_exact, zoomout_inputs
+from .hypotheses import Hypotheses, Level, build_coarse, carry_to_fine, fine_bases, make_level, orientation_of, prune
+
+__all__ = ["run"]
+
+
+def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> MatchResult:
+    """The tracked method on two shapes with sampled coarse `Bases` (no timings set; ``timer`` times the stages)."""
+    opts, seeds = config.tracked, config.seeds
+    dtype = np.dtype(jnp.zeros(()).dtype)  # JAX's default float
+    with timer("base_geodesics"):
+        coarse = make_level(geo_src, geo_tgt, b_src, b_tgt)
+    r = coarse.radius
+    with timer("hypotheses"):  # M maps at the coarse level, carried to the fine level
+        coarse_hyp, sign_scores = build_coarse(coarse, config)
+        fine = make_level(geo_src, geo_tgt, *fine_bases(geo_src, geo_tgt, r, config))
+        fine_hyp = carry_to_fine(geo_src, geo_tgt, coarse, fine, coarse_hyp, config)
+    with timer("orientation"):
+        orient = orientation_of(geo_src, geo_tgt, fine, fine_hyp, config)
+        survivors = prune(fine, fine_hyp, orient, keep=opts.survivors, min_orientation=opts.min_orientation,
+                          same_factor=opts.same_factor)
+    with timer("spectra"):
+        spec_src, spec_tgt = spectrum(geo_src.mesh, opts.n_eigenpairs), spectrum(geo_tgt.mesh, opts.n_eigenpairs)
+    lm = fine_landmarks(geo_src, geo_tgt, fine)
+    matched = {int(h): np.pad(fine_hyp.perm[h] >= 0, (0, lm.size - lm.n)) for h in survivors}
+    with timer("vertex_refinement"):  # each survivor's fine matches moved to their best-fitting vertices
+        images = {h: refine_images(geo_tgt, lm, fine.b_tgt.base_idx[np.maximum(fine_hyp.perm[h], 0)], matched[h],
+                                   rounds=opts.refine_rounds, scale=opts.refine_scale * r) for h in matched}
+    with timer("dense"):  # trilateration from the refined matches, then ZoomOut near each image
+        n_cand = candidate_count(lm.rows, fine.radius, geo_tgt.n_vertices, geo_src.n_vertices,
+                                 factor=opts.candidate_factor)
+        zo = zoomout_inputs(spec_src, spec_tgt, geo_tgt.mesh.vertices, n_neighbors=opts.zoomout_neighbors,
+                            n_subsample=opts.zoomout_subsample, seed=seeds.subsample, dtype=dtype)
+        maps = {h: dense_map(lm, lm.target_rows(geo_tgt, images[h]), matched[h], zo, k=opts.trilateration_k,
+                             n_cand=n_cand, eps=opts.trilateration_eps * r, schedule=opts.zoomout) for h in matched}
+    with timer("choice"):
+        terms = evidence(geo_src, geo_tgt, spec_src, spec_tgt, lm.rows, zo, [m for m, _ in maps.values()],
+                         [C for _, C in maps.values()], r, config)
+        report = choose(dict(zip(maps, terms, strict=True)), opts.weights, survivors)
+    dense, exact = maps[report.winner][0], False
+    if opts.exact_isometry:
+        with timer("exact"):  # an exact isometry (e.g. a relabelled copy) is detected and the map snapped to it
+            dense, exact = snap_exact(geo_tgt, dense, lm, k=opts.trilateration_k, n_cand=n_cand, tol=opts.exact_tol)
+    with timer("result"):
+        return _result(geo_src, geo_tgt, coarse, coarse_hyp, fine_hyp, orient, report, sign_scores, dense, exact,
+                       {h: m for h, (m, _) in maps.items()}, config)
+
+
+def _file_order(geo_src, geo_tgt, dense: np.ndarray) -> np.ndarray:
+    """A dense map in loaded indices -> the input files' vertex order (-1 for a dropped source vertex)."""
+    out = np.full(geo_src.mesh.n_input_vertices, -1, dtype=np.int64)
+    out[geo_src.mesh.to_file_index(np.arange(geo_src.n_vertices))] = geo_tgt.mesh.to_file_index(dense)
+    return out
+
+
+def _result(geo_src, geo_tgt, coarse: Level, coarse_hyp: Hypotheses, fine_hyp: Hypotheses, orient,
+            report: ChoiceReport, sign_scores, dense, exact: bool, survivor_maps: dict,
+            config: MatchConfig) -> MatchResult:
+    """The `MatchResult`: the coarse bases of both shapes, and each source base's image in the winner's dense map."""
+    src = coarse.b_src.base_idx
+    img = dense[src]
+    n = len(src)
+    D_img = geo_tgt.pairwise(img)
+    y = pad_pair(coarse.D_src, D_img)
+    p = np.full(y.size, -1, dtype=np.int32)
+    p[:n] = np.arange(n)
+    iso = isometry_measures(y.D_src, y.D_tgt, p, y.mask_src)
+    r = coarse.radius
+    cutoff = config.neighbor_cutoff(r)
+    frames_src, frames_img = tangent_directions(geo_src, src, r), tangent_directions(geo_tgt, img, r)
+    orientation = orientation_agreement(frames_src, frames_img, np.arange(n), coarse.D_src, cutoff,
+                                        neighbor_triples(coarse.D_src, cutoff))
+    signs = sign_patterns(config.k)
+    survived = set(report.survivors)
+    hypotheses = [dict(pattern=int(coarse_hyp.pattern[i]), signs=signs[coarse_hyp.pattern[i]].astype(int).tolist(),
+                       score=float(coarse_hyp.score[i]), d_iso_coarse=float(coarse_hyp.d_iso[i]),
+                       d_iso_fine=float(fine_hyp.d_iso[i]), orientation_fine=float(orient[i]), survived=i in survived,
+                       choice_score=report.scores.get(i))
+                  for i in range(len(coarse_hyp.perm))]
+    return MatchResult(
+        base_idx_src=geo_src.mesh.to_file_index(src), base_idx_tgt=geo_tgt.mesh.to_file_index(coarse.b_tgt.base_idx),
+        images=geo_tgt.mesh.to_file_index(img), radius=r, d_iso=float(iso.d_iso), v_iso_max=float(iso.v_iso_max),
+        orientation=float(orientation), dense_map=_file_order(geo_src, geo_tgt, dense), ground_truth=None,
+        timings={}, config=config, D_src=coarse.D_src, D_tgt=coarse.D_tgt,
+        tracked=TrackedDetails(hypotheses=hypotheses, choice=report.to_dict(),
+                               sign_scores=np.asarray(sign_scores, np.float64), exact_isometry=exact,
+                               survivor_maps={h: _file_order(geo_src, geo_tgt, m) for h, m in survivor_maps.items()}))
