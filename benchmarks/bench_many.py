@@ -1,9 +1,9 @@
 """match_many: batched JAX-stage throughput, FAUST all ordered pairs end to end, and one pair against match.
 
 1. JAX stages only (geodesics, bases and padded distances prepared beforehand), pairs/s at about n = 50, 100, 200
-   bases (``n_bases``) for batches of 1, 8, 64 and 512 pairs, through `isojax.many.stage_batch` (what match_many
+   bases (``n_bases``) for batches of 1, 8, 64 and 512 pairs, through `isojax.paper.engine.stage_batch` (what match_many
    runs per chunk: vmapped spectral_stage, the scipy Hungarian looped, vmapped refine_stage), against, on the same
-   cached shapes and pairs, a loop of `match`'s own JAX stages (pipeline.spectral / assign / refine per pair) and a
+   cached shapes and pairs, a loop of `match`'s own JAX stages (`isojax.paper.method.stages` per pair) and a
    loop of whole `isojax.match` calls. Warm: one compiling run first; the median of ``--repeats``.
 2. End to end: all ordered pairs of distinct shapes of ../shared/data/faust_5k_bcicp (20 shapes, 380 pairs), from
    the files, geodesics included, each in a fresh process: with an empty geodesic cache, then from that cache, then
@@ -42,8 +42,10 @@ def throughput(n_bases: int, batches, repeats: int) -> list[list[str]]:
     import jax
 
     import isojax
-    from isojax import pipeline
-    from isojax.many import _Shapes, padded_items, stage_batch
+    from isojax.many import _Shapes
+    from isojax.paper import method
+    from isojax.paper.engine import padded_items, stage_batch
+    from isojax.stages.batch import pad_pair
 
     config = isojax.MatchConfig.paper(n_bases=n_bases)
     geos = [isojax.MeshGeodesics(isojax.load_mesh(str(p))) for p in faust_paths()]
@@ -72,14 +74,12 @@ def throughput(n_bases: int, batches, repeats: int) -> list[list[str]]:
             batched()
             t_batch.append(C.now() - t)
         # The loop of match's own JAX stages on the same pairs (each at its own bucket, as match pads it).
-        singles = [pipeline.pad_pair(x[1].pairwise(x[3].base_idx), x[2].pairwise(x[4].base_idx)) for x in items]
+        singles = [pad_pair(x[1].pairwise(x[3].base_idx), x[2].pairwise(x[4].base_idx)) for x in items]
         loop_items = list(zip(items, singles, strict=True))[: min(B, 64)]
 
         def jax_loop(loop_items=loop_items):
             for x, pp in loop_items:
-                spec = pipeline.spectral(pp, None, config)
-                perm0 = pipeline.assign(spec.cost, pp, config)
-                pipeline.refine(pp, perm0, x[3].radius, config)
+                method.stages(pp, None, x[3].radius, config)
 
         jax_loop()
         t_loop = []

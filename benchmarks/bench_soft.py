@@ -35,12 +35,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import DATA, command_line, machine_line  # noqa: E402
 
 import isojax  # noqa: E402
-from isojax.stages.assignment import linear_assignment  # noqa: E402
 from isojax.eval.groundtruth import identity_map, truth_distances  # noqa: E402
 from isojax.eval.peers import ott_gromov_wasserstein, run_peer  # noqa: E402
 from isojax.eval.protocol import shuffle_and_move  # noqa: E402
-from isojax.stages.greedy import greedy  # noqa: E402
 from isojax.soft import soft_match, spectral_cost, tensor_product  # noqa: E402
+from isojax.stages.assignment import linear_assignment  # noqa: E402
+from isojax.stages.greedy import greedy  # noqa: E402
 
 BUCKET = 16
 SOFT = {
@@ -121,7 +121,7 @@ def run_pair(k, ds, a, b, peers):
     base = dict(dataset=ds, source=a.name, target=b.name, n=len(result.D_src), m=len(result.D_tgt))
     rows = []
     perm, t = timed(paper_greedy, result)
-    if not np.array_equal(perm, result.perm):
+    if not np.array_equal(perm, result.paper.perm):
         print(f"warning: greedy on the matrices differs from match's map on {a.name}->{b.name}", file=sys.stderr)
     rows.append(dict(base, method="greedy", time=t, **scores(perm, result, G)))
     for name, opts in SOFT.items():

@@ -16,7 +16,8 @@ import time
 from pathlib import Path
 
 import isojax
-from isojax.eval.evaluation import run_evaluation, summary_markdown, write_reports
+from isojax.eval.evaluation import run_evaluation
+from isojax.eval.reports import summary_markdown, write_reports
 
 DATA = Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 DATASETS = ["jump", "dance_geomvideo", "vlasic_crane", "vlasic_samba", "faust_5k_bcicp", "tosca_hires",

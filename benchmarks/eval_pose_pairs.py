@@ -24,10 +24,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import baseline_numpy  # noqa: E402
 
 import isojax  # noqa: E402
-from isojax.stages.assignment import linear_assignment  # noqa: E402
-from isojax.stages.batch import pad_pair, refine_stage, spectral_stage  # noqa: E402
 from isojax.eval.groundtruth import identity_map  # noqa: E402
 from isojax.eval.protocol import shuffle_and_move  # noqa: E402
+from isojax.stages.assignment import linear_assignment  # noqa: E402
+from isojax.stages.batch import pad_pair, refine_stage, spectral_stage  # noqa: E402
 
 DATA = Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 
@@ -113,9 +113,10 @@ def main(argv=None) -> int:
                     g = r.to_dict()  # units of r
                     rows.append(dict(base, method=method, time=el, n_bases=[g["n_source_bases"],
                                                                            g["n_target_bases"]],
-                                     **{k: g[k] for k in ("d_iso_initial", "d_iso", "v_iso_max", "d_ground_initial",
-                                                          "d_ground", "v_ground_max", "d_ground_floor",
-                                                          "orientation")}, sweeps=r.n_sweeps))
+                                     d_iso_initial=g["paper"]["d_iso_initial"],
+                                     **{k: g[k] for k in ("d_iso", "v_iso_max", "d_ground_initial", "d_ground",
+                                                          "v_ground_max", "d_ground_floor", "orientation")},
+                                     sweeps=r.paper.n_sweeps))
                 res = baseline_numpy.baseline_match(src.mesh.vertices, src.mesh.faces, tgt.mesh.vertices,
                                                     tgt.mesh.faces, radius=args.radius, sampling=sampling, seed=seed)
                 res["radius"] = args.radius

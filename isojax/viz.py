@@ -225,11 +225,11 @@ def export_pair(dense_map, source, target, out_dir, *, names=("source", "target"
 
 
 def plot_trace(result, ax=None):
-    """D_iso per greedy sweep (units of r)."""
+    """D_iso per greedy sweep (units of r) of a result of the paper's method."""
     plt = _pyplot()
     if ax is None:
         _, ax = plt.subplots(figsize=(4, 3))
-    t = np.asarray(result.d_iso_trace) / result.radius
+    t = np.asarray(result.paper.d_iso_trace) / result.radius
     ax.plot(np.arange(len(t)), t, marker="o")
     ax.set_xlabel("greedy sweep")
     ax.set_ylabel("D_iso (units of r)")

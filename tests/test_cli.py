@@ -33,8 +33,10 @@ REQUIRED_KEYS = {
     "matches",
     "unmatched_source",
     "radius",
-    "d_iso_initial",
+    "method",
+    "images",
     "d_iso",
+    "orientation",
     "v_iso_max",
     "timings",
     "d_ground",
@@ -87,7 +89,7 @@ def files(pair, tmp_path_factory):
 def no_progress_lines(monkeypatch):
     """Progress lines appear only for stages slower than PROGRESS_DELAY; a first JIT compile on a busy machine can be,
     so tests that check stderr turn them off (the progress test turns them back on)."""
-    monkeypatch.setattr(isojax.cli, "PROGRESS_DELAY", 1e9, raising=False)
+    monkeypatch.setattr(isojax.cli.runtime, "PROGRESS_DELAY", 1e9, raising=False)
 
 
 def run(capsys, *args) -> tuple[int, str, str]:
@@ -149,12 +151,15 @@ def check_result(d: dict) -> None:
 
 def check_result_no_gt(d: dict) -> None:
     assert REQUIRED_KEYS - {"d_ground", "v_ground_max", "d_ground_floor"} <= d.keys()
-    if d["config"]["method"] == "paper":
-        assert d["d_iso"] <= d["d_iso_initial"] + 1e-6  # the greedy never increases D_iso
+    src = set(d["base_idx_src"])
+    if d["method"] == "paper":
+        assert d["d_iso"] <= d["paper"]["d_iso_initial"] + 1e-6  # the greedy never increases D_iso
+        assert all(t in set(d["base_idx_tgt"]) for _, t in d["matches"])  # bases to bases
+        assert "tracked" not in d
     else:
-        assert d["choice"]["winner"] == d["chosen"] and d["perm"] == list(range(len(d["base_idx_src"])))
-    src, tgt = set(d["base_idx_src"]), set(d["base_idx_tgt"])
-    assert d["matches"] and all(s in src and t in tgt for s, t in d["matches"])
+        c = d["tracked"]["choice"]
+        assert c["winner"] in c["survivors"] and "paper" not in d
+    assert d["matches"] == [[s, t] for s, t in zip(d["base_idx_src"], d["images"], strict=True) if t >= 0]
     assert len({s for s, _ in d["matches"]}) == len(d["matches"])
     assert set(d["unmatched_source"]) == src - {s for s, _ in d["matches"]}
     assert all(isinstance(v, float) and v >= 0 for v in d["timings"].values())
@@ -181,7 +186,8 @@ def test_demo(tmp_path, capsys):
     check_result(d)
     assert d["ground_truth"] == "identity"
     assert "units of r = patch radius" in out
-    assert f"{d['d_iso_initial']:.3f} -> {d['d_iso']:.3f}" in out
+    d_coarse = d["tracked"]["hypotheses"][d["tracked"]["choice"]["winner"]]["d_iso_coarse"]
+    assert f"{d_coarse:.3f} -> {d['d_iso']:.3f}" in out
     assert f"D_ground  (mean, Eq. 3)   {d['d_ground']:.3f}" in out and "d_ground_initial" not in d
     assert f"{d['d_ground_floor']:.3f}" in out and "floor" in out and "v_ground*" in out
     assert f"mean error {d['dense_mean']:.4f} sqrt(area)" in out and "hypotheses: 16 candidate maps" in out
@@ -191,8 +197,8 @@ def test_demo(tmp_path, capsys):
     code, out, err = run(capsys, "demo", "-o", out_path, "--preset", "paper")
     d = assert_ok(code, out_path)
     check_result(d)
-    assert d["config"]["method"] == "paper" and "choice" not in d
-    assert f"{d['d_iso_initial']:.3f} -> {d['d_iso']:.3f}" in out
+    assert d["config"]["method"] == "paper" and "tracked" not in d
+    assert f"{d['paper']['d_iso_initial']:.3f} -> {d['d_iso']:.3f}" in out
     assert f"{d['d_ground_initial']:.3f} -> {d['d_ground']:.3f}" in out
     assert f"{d['d_ground_floor']:.3f}" in out and "floor" in out and "v_iso*" in out and "v_ground*" in out
 
@@ -208,7 +214,7 @@ def test_match_identity(files, tmp_path, capsys, src, tgt):
     assert d["radius"] == pytest.approx(float(RADIUS))
     assert d["config"]["radius"] == pytest.approx(float(RADIUS)) and d["config"]["k"] == 6  # MatchConfig's default
     assert d["source"] == str(files[src]) and d["target"] == str(files[tgt])
-    assert f"{d['d_iso_initial']:.3f} -> {d['d_iso']:.3f}" in out and "D_ground" in out and "floor" in out
+    assert f"-> {d['d_iso']:.3f}" in out and "D_ground" in out and "floor" in out
     assert err == ""
     # The report read back and written again is the same file, labels and timings included.
     from isojax._files import json_text
@@ -579,7 +585,7 @@ def test_a_long_legal_output_name(files, tmp_path, capsys):
 
 
 def test_progress_lines_for_slow_stages_and_none_with_quiet(files, tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(isojax.cli, "PROGRESS_DELAY", 0.0)  # every stage counts as slow
+    monkeypatch.setattr(isojax.cli.runtime, "PROGRESS_DELAY", 0.0)  # every stage counts as slow
     out_path = tmp_path / "out.json"
     args = ("match", files["src.off"], files["tgt.off"], "-o", out_path, "--radius", RADIUS)
     code, out, err = run(capsys, *args)

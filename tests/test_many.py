@@ -136,8 +136,8 @@ _SHARDED = textwrap.dedent("""
     one = isojax.match_many(pairs, cfg, devices=jax.devices()[:1])
     four = isojax.match_many(pairs, cfg, devices=jax.devices())
     print(json.dumps(dict(n=len(jax.devices()), same=[bool(np.array_equal(x.paper.perm, y.paper.perm) and
-        np.array_equal(x.paper.perm_initial, y.paper.perm_initial) and abs(x.d_iso - y.d_iso) <= 1e-6 * max(x.d_iso, 1e-9))
-        for x, y in zip(one, four)])))
+        np.array_equal(x.paper.perm_initial, y.paper.perm_initial)
+        and abs(x.d_iso - y.d_iso) <= 1e-6 * max(x.d_iso, 1e-9)) for x, y in zip(one, four)])))
 """)
 
 

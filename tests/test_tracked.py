@@ -167,7 +167,8 @@ def test_a_report_with_a_dense_map_reads_back(tmp_path, demo_result):
     path.write_text(json_text(demo_result.to_dict(dense=True)))
     back = isojax.load_result(path)
     np.testing.assert_array_equal(back.dense_map, demo_result.dense_map)
-    assert back.tracked.choice == json.loads(json_text(demo_result.tracked.choice)) and back.config == demo_result.config
+    assert back.tracked.choice == json.loads(json_text(demo_result.tracked.choice))
+    assert back.config == demo_result.config
     assert back.ground_truth["dense_mean"] == pytest.approx(demo_result.ground_truth["dense_mean"])
 
 
