@@ -88,6 +88,25 @@ def small_blob():
     return load_mesh(make_blob(subdivisions=2, seed=3), name="small_blob")
 
 
+@pytest.fixture(scope="session")
+def demo48():
+    """The built-in creature in its two poses at resolution 48 (3,600 vertices): ``(rest, walk)`` meshes, shared by
+    every test that matches it (its kernels compile once a session)."""
+    from isojax.demo import make_demo_pair
+
+    p = make_demo_pair(resolution=48)
+    return load_mesh((p.source_vertices, p.faces), name="demo-rest"), load_mesh((p.target_vertices, p.faces),
+                                                                                name="demo-walk")
+
+
+@pytest.fixture(scope="session")
+def demo48_tracked(demo48):
+    """The default method's result on `demo48`, scored against the identity (shared: read it, never change it)."""
+    import isojax
+
+    return isojax.match(demo48[0], demo48[1], ground_truth="identity")
+
+
 def floyd_warshall_all_pairs(mesh) -> np.ndarray:
     """``[nv, nv]`` all-pairs edge-graph distances by Floyd-Warshall on a graph built here from the faces."""
     F = np.asarray(mesh.faces)

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 import isojax
-from isojax.demo import make_demo_pair
 from isojax.eval.protocol import shuffle_and_move
 from isojax.geometry.mesh import inverse_permutation
 from isojax.stages.assignment import linear_assignment
@@ -18,10 +17,8 @@ from isojax.stages.batch import pad_pair, refine_stage, spectral_stage
 
 
 @pytest.fixture(scope="module")
-def demo():
-    p = make_demo_pair(resolution=48)
-    return isojax.load_mesh((p.source_vertices, p.faces), name="demo-rest"), \
-        isojax.load_mesh((p.target_vertices, p.faces), name="demo-walk")
+def demo(demo48):
+    return demo48
 
 
 PAPER = isojax.MatchConfig.paper()

@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 import isojax
-from isojax.demo import make_demo_pair
 from isojax.eval.groundtruth import VertexMap
 from isojax.eval.protocol import shuffle_and_move
 from isojax.geometry.mesh import inverse_permutation
@@ -25,15 +24,13 @@ HERE = Path(__file__).parent
 
 
 @pytest.fixture(scope="module")
-def demo():
-    p = make_demo_pair(resolution=48)
-    return isojax.load_mesh((p.source_vertices, p.faces), name="demo-rest"), \
-        isojax.load_mesh((p.target_vertices, p.faces), name="demo-walk")
+def demo(demo48):
+    return demo48
 
 
 @pytest.fixture(scope="module")
-def demo_result(demo):
-    return isojax.match(demo[0], demo[1], ground_truth="identity")
+def demo_result(demo48_tracked):
+    return demo48_tracked
 
 
 def test_the_default_is_the_tracked_method_with_a_dense_map(demo, demo_result):
