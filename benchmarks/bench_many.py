@@ -42,7 +42,7 @@ def throughput(n_bases: int, batches, repeats: int) -> list[list[str]]:
     import jax
 
     import isojax
-    from isojax.many import _Shapes
+    from isojax.geometry.shapes import ShapeBook
     from isojax.paper import method
     from isojax.paper.engine import padded_items, stage_batch
     from isojax.stages.batch import pad_pair
@@ -50,7 +50,7 @@ def throughput(n_bases: int, batches, repeats: int) -> list[list[str]]:
     config = isojax.MatchConfig.paper(n_bases=n_bases)
     geos = [isojax.MeshGeodesics(isojax.load_mesh(str(p))) for p in faust_paths()]
     ordered = [(a, b) for a in geos for b in geos if a is not b]
-    book = _Shapes(ordered, config, 0, None)  # diameters, bases and rows of every shape, once
+    book = ShapeBook(ordered, config, 0, None)  # diameters, bases and rows of every shape, once
     ready, failed = book.pair_inputs()
     assert not failed
     devices = tuple(jax.local_devices())

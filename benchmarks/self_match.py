@@ -1,5 +1,7 @@
-"""A shape against its own shuffled, rigidly moved copy, with the default method: the direct error at the bases and
-how much of the dense map equals the shuffle. One shape per dataset of ../shared/data (the first pair's source).
+"""A shape against its own shuffled, rigidly moved copy, with the default method: the direct error at the bases, the
+dense error, and how much of the dense map equals the shuffle, with the exact-isometry snap (the default) and
+without it (``TrackedOptions(exact_isometry=False)``) in the same run. One shape per dataset of ../shared/data (the
+first pair's source).
 
     python benchmarks/self_match.py [--seeds 0,1,2]
 """
@@ -32,9 +34,10 @@ def main(argv=None) -> int:
         print(f"{DATA} not found: this benchmark needs the shared data set", file=sys.stderr)
         return 2
     seeds = [int(s) for s in args.seeds.split(",")]
-    print("| dataset | shape | vertices | seed | direct D_ground | worst | dense = shuffle | s |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|")
-    errs, exact = [], []
+    print("| dataset | shape | vertices | seed | snap | fired | direct D_ground | worst | dense error "
+          "| dense = shuffle | s |")
+    print("|---|---|---:|---:|---|---|---:|---:|---:|---:|---:|")
+    runs: dict = {True: [], False: []}
     for ds in DATASETS:
         path = isojax.open_dataset(DATA / ds).pairs(limit=1)[0].source
         mesh = isojax.load_mesh(path)
@@ -42,16 +45,25 @@ def main(argv=None) -> int:
             moved = shuffle_and_move(mesh, seed=seed)
             inv = inverse_permutation(moved.order)
             truth = VertexMap(np.arange(mesh.n_vertices), inv, "shuffle")
-            t = time.perf_counter()
-            r = isojax.match(mesh, moved.mesh, isojax.MatchConfig(seed=seed), ground_truth=truth)
-            sec = time.perf_counter() - t
-            g = r.ground_truth
-            errs.append(g["d_ground"] / r.radius)
-            exact.append(float(np.mean(r.dense_map == inv)))
-            print(f"| {ds} | {Path(path).name} | {mesh.n_vertices} | {seed} | {errs[-1]:.4f}r | "
-                  f"{g['v_ground_max'] / r.radius:.4f}r | {100 * exact[-1]:.2f}% | {sec:.1f} |", flush=True)
-    print(f"\n{len(errs)} runs: direct D_ground mean {np.mean(errs):.4f}r, max {np.max(errs):.4f}r; dense map equal to "
-          f"the shuffle on {100 * np.mean(exact):.2f}% of vertices on average, {100 * np.min(exact):.2f}% at least")
+            for snap in (True, False):
+                config = isojax.MatchConfig(seed=seed, tracked=isojax.TrackedOptions(exact_isometry=snap))
+                t = time.perf_counter()
+                r = isojax.match(mesh, moved.mesh, config, ground_truth=truth)
+                sec = time.perf_counter() - t
+                g = r.ground_truth
+                run = dict(err=g["d_ground"] / r.radius, dense=g["dense_mean"],
+                           exact=float(np.mean(r.dense_map == inv)), fired=r.tracked.exact_isometry)
+                runs[snap].append(run)
+                print(f"| {ds} | {Path(path).name} | {mesh.n_vertices} | {seed} | {'on' if snap else 'off'} | "
+                      f"{'yes' if run['fired'] else 'no'} | {run['err']:.4f}r | {g['v_ground_max'] / r.radius:.4f}r | "
+                      f"{run['dense']:.4f} | {100 * run['exact']:.2f}% | {sec:.1f} |", flush=True)
+    print()
+    for snap, rs in runs.items():
+        err, dense, exact = (np.array([r[k] for r in rs]) for k in ("err", "dense", "exact"))
+        print(f"snap {'on ' if snap else 'off'}: {len(rs)} runs, fired on {sum(r['fired'] for r in rs)}; direct "
+              f"D_ground mean {err.mean():.4f}r, max {err.max():.4f}r; dense error mean {dense.mean():.4f}, max "
+              f"{dense.max():.4f}; dense map equal to the shuffle on {100 * exact.mean():.2f}% of vertices on average, "
+              f"{100 * exact.min():.2f}% at least")
     return 0
 
 

@@ -204,7 +204,7 @@ class ChoiceWeights:
     """How the dense-level evidence is combined in the tracked method's choice among hypotheses: the weight of each
     term's relative excess over the best survivor (`isojax.tracked.choice.choose`; 0 leaves a term out)."""
 
-    spectral: float = 1.0
+    spectral_residual: float = 1.0
     commutativity: float = 1.0
     rigidity: float = 1.0
     wks: float = 1.0
@@ -224,7 +224,7 @@ class ChoiceWeights:
 @dataclasses.dataclass(frozen=True)
 class TrackedOptions:
     """The knobs of the tracked (default) method, `isojax.tracked`. Lengths are in units of the coarse patch radius
-    r; counts of vertices are counts of the source mesh's vertices.
+    r unless they say otherwise; counts of vertices are counts of the source mesh's vertices.
 
     Attributes:
       hypotheses: M, the candidate maps built at the coarse level (the lowest-L sign patterns; min(M, 2^k) of them).
@@ -234,7 +234,8 @@ class TrackedOptions:
       fine_factor: the fine level's radius, a fraction of r (r / 2).
       min_fine_bases: the fewest bases the fine sampling accepts.
       min_orientation: fine-level orientation agreement below which a hypothesis is a mirror and is dropped.
-      same_factor: two hypotheses whose fine images lie within this many r of each other on average are one.
+      same_factor: two hypotheses whose fine images lie within this many fine radii (r / 2) of each other on average
+        are one.
       refine_scale: anchor weights exp(-d / (refine_scale r)) of the vertex refinement.
       trilateration_k: landmarks per vertex in the trilateration; trilateration_eps: its weights' offset (r).
       candidate_factor: trilateration candidates: the target vertices within about this many fine radii.
@@ -297,7 +298,7 @@ _TRACKED_RULES = {
     "fine_factor": _real(0.0, 1.0, lo_open=True, hi_open=True, why="the fine radius as a fraction of r (default 0.5)"),
     "min_fine_bases": _int(3, why="the fewest fine bases (default 7)"),
     "min_orientation": _real(0.0, 1.0, why="an orientation agreement (default 0.5)"),
-    "same_factor": _real(0.0, why="a distance in units of r (default 0.25)"),
+    "same_factor": _real(0.0, why="a distance in units of the fine radius (default 0.25)"),
     "refine_scale": _real(0.0, lo_open=True, why="a distance in units of r (default 1.5)"),
     "trilateration_k": _int(1, why="landmarks per vertex (default 12)"),
     "trilateration_eps": _real(0.0, lo_open=True, why="a distance in units of r (default 0.2)"),
@@ -310,7 +311,7 @@ _TRACKED_RULES = {
     "rigidity_radius": _real(0.0, lo_open=True, why="a distance in units of r (default 1)"),
     "probes": _int(1, why="vertices the rigidity is measured at (default 2000)"),
     "wks_energies": _int(2, why="energies of the wave kernel signature (default 32)"),
-    "weights": _nested(ChoiceWeights, "ChoiceWeights(spectral=1.0, ...) or a dict of weights"),
+    "weights": _nested(ChoiceWeights, "ChoiceWeights(spectral_residual=1.0, ...) or a dict of weights"),
     "exact_isometry": _flag,
     "exact_tol": _real(0.0, why="a normalised distance (default 1e-5)"),
 }

@@ -11,10 +11,7 @@ The results equal `match`'s pair by pair (tested).
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
-import multiprocessing
-import os
 import sys
 from collections.abc import Iterator
 
@@ -23,10 +20,8 @@ from .config import MatchConfig
 from .errors import ConfigError, IsojaxError
 from .eval.scoring import score_result
 from .geometry.geocache import GeodesicCache
-from .geometry.geodesics import MeshGeodesics, _check_workers
-from .geometry.mesh import load_mesh
-from .geometry.sampling import Bases
-from .geometry.shapes import bases_key, prepare_shape
+from .geometry.geodesics import _check_workers
+from .geometry.shapes import ShapeBook
 from .paper.engine import DEFAULT_BATCH, run_pairs
 from .pipeline import METHODS
 from .result import MatchResult
@@ -98,7 +93,7 @@ def iter_match_many(pairs, config: MatchConfig = MatchConfig(), *, ground_truth=
     try:
         tm = StageTimer()
         with tm("shapes"):
-            book = _Shapes(pairs, config, workers, None if cache_dir is None else GeodesicCache(cache_dir))
+            book = ShapeBook(pairs, config, workers, None if cache_dir is None else GeodesicCache(cache_dir))
         shared = {k: v / max(len(pairs), 1) for k, v in tm.totals().items() if k != "total"}
         ready, failed = book.pair_inputs()
         for i, e in failed:
@@ -158,135 +153,3 @@ def _truths(ground_truth, n: int) -> list:
     if len(truths) != n:
         raise ConfigError(f"ground_truth has {len(truths)} entries for {n} pairs; give one per pair (None for none)")
     return truths
-
-
-# ---------------------------------------------------------------------------------------------------------------------
-# Shapes: loaded once, sampled once per role, Dijkstra rows once
-
-
-def _shape_task(source, load_options: dict, jobs, config: MatchConfig, cache_dir):
-    """A worker process's share: load one shape (unless a `Mesh` came), then `prepare_shape`. Returns
-    ``(mesh, state)`` or ``(None, error)``."""
-    try:
-        mesh = load_mesh(source, **load_options)
-        cache = None if cache_dir is None else GeodesicCache(cache_dir)
-        return mesh, prepare_shape(MeshGeodesics(mesh), jobs, config, cache, with_rows=True)
-    except IsojaxError as e:
-        return None, e
-
-
-class _Shape:
-    def __init__(self, source):
-        self.source, self.geo, self.error, self.bases = source, None, None, {}
-
-
-def _shape_id(x):
-    if isinstance(x, (str, os.PathLike)):
-        return ("path", os.path.realpath(os.fspath(x)))
-    return ("object", id(x))
-
-
-class _Shapes:
-    """Every distinct shape of the pairs, with its geodesics prepared (two rounds when ``n_bases`` sets the radius:
-    the targets' bases take the radius their sources found)."""
-
-    def __init__(self, pairs, config: MatchConfig, workers: int, cache: GeodesicCache | None):
-        self.config, self.workers, self.cache = config, workers, cache
-        self.index: dict = {}
-        self.shapes: list[_Shape] = []
-        self.pairs = [(self._add(s), self._add(t)) for s, t in pairs]
-        src = sorted({s for s, _ in self.pairs})
-        tgt = sorted({t for _, t in self.pairs})
-        jobs: dict[int, set] = {}
-        for s in src:
-            jobs.setdefault(s, set()).add(("source", None))
-        if config.n_bases is None:
-            for t in tgt:
-                jobs.setdefault(t, set()).add(("target", float(config.radius)))
-        self._prepare(jobs)
-        if config.n_bases is not None:
-            more: dict[int, set] = {}
-            for s, t in self.pairs:
-                b = self.shapes[s].bases.get(bases_key(config, "source"))
-                if isinstance(b, Bases):
-                    more.setdefault(t, set()).add(("target", b.radius))
-            self._prepare(more)
-
-    def _add(self, x) -> int:
-        key = _shape_id(x)
-        if key not in self.index:
-            self.index[key] = len(self.shapes)
-            self.shapes.append(_Shape(x))
-        return self.index[key]
-
-    def _load_options(self) -> dict:
-        c = self.config
-        return dict(largest_component=c.largest_component, allow_nonmanifold=c.allow_nonmanifold)
-
-    def _prepare(self, jobs: dict[int, set]) -> None:
-        todo = {i: sorted(j, key=str) for i, j in jobs.items() if self.shapes[i].error is None}
-        if self.workers and len(todo) > 1:
-            self._prepare_in_processes(todo)
-        else:
-            for i, j in todo.items():
-                self._prepare_here(i, j)
-
-    def _prepare_here(self, i: int, jobs) -> None:
-        sh = self.shapes[i]
-        try:
-            if sh.geo is None:
-                sh.geo = sh.source if isinstance(sh.source, MeshGeodesics) else MeshGeodesics(
-                    load_mesh(sh.source, **self._load_options()))
-            state = prepare_shape(sh.geo, jobs, self.config, self.cache)
-        except IsojaxError as e:
-            sh.error = e
-            return
-        sh.bases.update(state.bases)
-
-    def _prepare_in_processes(self, todo: dict[int, list]) -> None:
-        cache_dir = None if self.cache is None else str(self.cache.folder)
-        ctx = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(max_workers=min(self.workers, len(todo)), mp_context=ctx) as ex:
-            futures = {}
-            for i, jobs in todo.items():
-                sh = self.shapes[i]
-                src = sh.geo.mesh if sh.geo is not None else \
-                    sh.source.mesh if isinstance(sh.source, MeshGeodesics) else sh.source
-                futures[ex.submit(_shape_task, src, self._load_options(), jobs, self.config, cache_dir)] = i
-            for f in concurrent.futures.as_completed(futures):
-                i = futures[f]
-                sh = self.shapes[i]
-                try:
-                    mesh, state = f.result()
-                except (concurrent.futures.BrokenExecutor, OSError, EOFError):  # a worker died: do it here
-                    self._prepare_here(i, todo[i])
-                    continue
-                if mesh is None:
-                    sh.error = state
-                    continue
-                if sh.geo is None:
-                    sh.geo = sh.source if isinstance(sh.source, MeshGeodesics) else MeshGeodesics(mesh)
-                sh.geo.restore(state.diameter, state.sources, state.rows)
-                for spec, b in state.bases.items():
-                    sh.geo.memo.setdefault(spec, b)
-                sh.bases.update(state.bases)
-
-    def pair_inputs(self):
-        """``(ready, failed)``: ``[(i, geo_src, geo_tgt, b_src, b_tgt)]`` and ``[(i, error)]``."""
-        ready, failed = [], []
-        for i, (s, t) in enumerate(self.pairs):
-            S, T = self.shapes[s], self.shapes[t]
-            err = S.error or T.error
-            b_src = S.bases.get(bases_key(self.config, "source")) if err is None else None
-            if err is None and isinstance(b_src, Exception):
-                err = b_src
-            b_tgt = T.bases.get(bases_key(self.config, "target", b_src.radius)) if err is None else None
-            if err is None and isinstance(b_tgt, Exception):
-                err = b_tgt
-            if err is None:
-                ready.append((i, S.geo, T.geo, b_src, b_tgt))
-            else:
-                failed.append((i, err))
-        return ready, failed
-
-

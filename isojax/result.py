@@ -120,7 +120,7 @@ class PaperDetails:
       n_sweeps: greedy sweeps run; converged: whether the last sweep changed nothing.
       signs: ``[k]`` the chosen sign pattern; sign_scores: ``[2^k]`` L for every pattern (Sec. 4).
       candidates: one dict per sign pattern taken through assignment and greedy (one, unless
-        ``config.flips == "orientation"``), in increasing L: pattern, signs, score, d_iso_initial, d_iso,
+        ``config.flips == "orientation"``), in increasing L: pattern, signs, sign_score (L), d_iso_initial, d_iso,
         orientation_initial, orientation.
       chosen: index of the chosen candidate.
     """
@@ -165,7 +165,7 @@ class TrackedDetails:
     """What the tracked method (the default) found on its way, besides the core of `MatchResult`.
 
     Attributes:
-      hypotheses: one dict per hypothesis, in increasing L: its sign ``pattern``, ``signs``, ``score`` L,
+      hypotheses: one dict per hypothesis, in increasing L: its sign ``pattern``, ``signs``, ``sign_score`` L,
         ``d_iso_coarse`` and ``d_iso_fine`` (base to base at r and r / 2), ``orientation_fine``, whether it
         ``survived`` the pruning, and its ``choice_score`` (None if it did not reach the choice).
       choice: the choice among the survivors (`isojax.tracked.choice.ChoiceReport.to_dict`): ``winner`` and

@@ -312,6 +312,7 @@ def test_allow_nonmanifold(pair, files, tmp_path, capsys):
     assert err.startswith("isojax: warning:") and "non-manifold" in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_match_real_pair(tmp_path, capsys, data_dir):
     out_path = tmp_path / "dance.json"
     code, out, _ = run(
@@ -631,9 +632,10 @@ def test_subprocess_closed_stdout_pipe(files, tmp_path):
     os.close(r)  # the reader is gone before isojax writes a byte
     out_path = tmp_path / "out.json"
     try:
+        # The paper's preset: the pipe is what is tested, and its kernels compile in a fraction of the default's time.
         p = subprocess.run([sys.executable, "-m", "isojax", "match", str(files["src.off"]), str(files["tgt.off"]), "-o",
-                            str(out_path), "--radius", RADIUS], stdout=w, stderr=subprocess.PIPE, text=True,
-                           timeout=300, env=ENV)
+                            str(out_path), "--radius", RADIUS, "--preset", "paper"], stdout=w, stderr=subprocess.PIPE,
+                           text=True, timeout=300, env=ENV)
     finally:
         os.close(w)
     # No "Broken pipe" error line: stderr holds at most progress lines (a first JIT compile can make a stage slow).
@@ -645,6 +647,7 @@ def test_subprocess_closed_stdout_pipe(files, tmp_path):
 
 # One process runs main() several times, each with a signal sent to itself at a chosen stage (deterministic, where a
 # timed kill is not): plain, swallowed by library code, ignored from the start, and during the write of the result.
+# The paper's preset: the signal handling is what is tested, and its kernels compile fast in a fresh process.
 _DRIVER = r"""
 import io, json, os, signal, sys, time
 from isojax import _files, _timing
@@ -684,7 +687,8 @@ def scenario(name, sig, stage, swallow=False, ignore=False, during_write=False):
     sys.stdout, sys.stderr = io.StringIO(), io.StringIO()
     try:
         with _timing.stage_listener(listener):
-            code = main(["match", src, tgt, "-o", os.path.join(folder, "out.json"), "--radius", "0.2", "-q"])
+            code = main(["match", src, tgt, "-o", os.path.join(folder, "out.json"), "--radius", "0.2", "-q",
+                         "--preset", "paper"])
         err = sys.stderr.getvalue()
     finally:
         sys.stdout, sys.stderr = sys.__stdout__, sys.__stderr__
@@ -694,8 +698,8 @@ def scenario(name, sig, stage, swallow=False, ignore=False, during_write=False):
     results[name] = dict(code=code, err=err, files=sorted(os.listdir(folder)))
 
 scenario("sigint_at_load", signal.SIGINT, "load")
-scenario("sigterm_at_greedy", signal.SIGTERM, "hypotheses")
-scenario("sighup_at_spectral", signal.SIGHUP, "dense")
+scenario("sigterm_at_greedy", signal.SIGTERM, "greedy")
+scenario("sighup_at_spectral", signal.SIGHUP, "spectral")
 scenario("sigterm_swallowed", signal.SIGTERM, "sampling", swallow=True)
 scenario("sigint_swallowed", signal.SIGINT, "base_geodesics", swallow=True)
 scenario("sigterm_during_write", signal.SIGTERM, None, during_write=True)

@@ -67,8 +67,8 @@ BAD_TRACKED = {
     "rigidity_radius": [0.0, NAN],
     "probes": [0, "2000"],
     "wks_energies": [1, 32.0],
-    "weights": [{"spectral": -1.0}, {"colour": 1.0}, "equal", {"spectral": NAN}, {k: 0.0 for k in (
-        "spectral", "commutativity", "rigidity", "wks", "curvature")}],
+    "weights": [{"spectral_residual": -1.0}, {"colour": 1.0}, "equal", {"spectral_residual": NAN}, {k: 0.0 for k in (
+        "spectral_residual", "commutativity", "rigidity", "wks", "curvature")}],
     "exact_isometry": ["yes", 1],
     "exact_tol": [-1e-5, NAN],
 }

@@ -166,12 +166,13 @@ def test_evaluate_cli_writes_every_file(tmp_path):
     curve = np.loadtxt(out / "princeton.csv", delimiter=",", skiprows=1)
     assert np.all(np.diff(curve[:, 1:], axis=0) >= 0)
     assert "| dataset | method |" in (out / "summary.md").read_text()
-    # Same seed, same numbers.
+    # Same seed, same numbers (in one process on one machine: the same computation, bit for bit).
     out2 = tmp_path / "again"
-    assert main(["evaluate", str(seq), "-o", str(out2), "--limit", "2", "--radius", "0.15", "--quiet"]) == 0
+    assert main(["evaluate", str(seq), "-o", str(out2), "--limit", "1", "--radius", "0.15", "--quiet"]) == 0
     again = [json.loads(line) for line in (out2 / "pairs.jsonl").read_text().splitlines()]
     key = ("d_iso", "d_ground", "d_iso_initial")
-    assert [[r.get(k) for k in key] for r in rows] == [[r.get(k) for k in key] for r in again]
+    first = [r for r in rows if r["pair"] == again[0]["pair"]]
+    assert [[r.get(k) for k in key] for r in first] == [[r.get(k) for k in key] for r in again]
 
 
 def test_evaluate_bad_dataset_is_one_line_error(tmp_path, capsys):

@@ -76,10 +76,10 @@ def test_prune_follows_its_rules(seed):
 
 def test_choose_equals_a_brute_force_score():
     rng = np.random.default_rng(7)
-    names = ("spectral", "commutativity", "rigidity", "wks", "curvature")
+    names = ("spectral_residual", "commutativity", "rigidity", "wks", "curvature")
     survivors = [3, 0, 5, 9]
     terms = {s: {t: float(rng.uniform(0.5, 2.0)) for t in names} for s in survivors}
-    weights = ChoiceWeights(spectral=1.0, commutativity=0.5, rigidity=2.0, wks=0.0, curvature=1.0)
+    weights = ChoiceWeights(spectral_residual=1.0, commutativity=0.5, rigidity=2.0, wks=0.0, curvature=1.0)
     rep = choose(terms, weights, survivors)
     w = weights.as_dict()
     score = {s: sum(w[t] * (terms[s][t] / min(terms[q][t] for q in survivors) - 1) for t in names)

@@ -121,9 +121,8 @@ def test_a_report_reads_back_into_the_same_result(tmp_path, demo):
         isojax.load_result(tmp_path / "bad.json")
 
 
-def test_a_second_call_of_the_same_shapes_compiles_nothing(demo):
-    isojax.match(demo[0], demo[1])
-    again = isojax.match(demo[0], demo[1])
+def test_a_second_call_of_the_same_shapes_compiles_nothing(demo, demo48_tracked):
+    again = isojax.match(demo[0], demo[1], ground_truth="identity")  # the fixture's call was the first
     assert "compile" not in again.timings  # compilation is booked apart, and none happened
 
 
@@ -150,7 +149,7 @@ def test_every_option_runs(demo):
             np.testing.assert_array_equal(r.paper.perm_initial, base.paper.perm_initial)
         if cfg.flips == "orientation":
             c = r.paper.candidates
-            assert len(c) == 4 and c[0]["score"] <= c[1]["score"]
+            assert len(c) == 4 and c[0]["sign_score"] <= c[1]["sign_score"]
     with pytest.raises(isojax.ConfigError):
         isojax.match(demo[0], demo[1], bases=([0, 1, 2], [0, 1, 2]))  # fewer bases than K + 1
 

@@ -38,7 +38,7 @@ def results(draw) -> MatchResult:
     if tracked:
         truth.update(dense_mean=d(), dense_within_005=0.9)
         details = dict(tracked=TrackedDetails(
-            hypotheses=[dict(pattern=i, signs=[1] * 6, score=d(), d_iso_coarse=d(), d_iso_fine=d(),
+            hypotheses=[dict(pattern=i, signs=[1] * 6, sign_score=d(), d_iso_coarse=d(), d_iso_fine=d(),
                              orientation_fine=0.75, survived=i == 0, choice_score=0.0 if i == 0 else None)
                         for i in range(draw(st.integers(1, 3)))],
             choice=dict(winner=0, runner_up=-1, margin=0.0, scores={"0": 0.0}, terms={}, survivors=[0]),
@@ -51,7 +51,7 @@ def results(draw) -> MatchResult:
             perm=perm, perm_initial=perm[::-1].copy(), d_iso_initial=d(), v_iso_max_initial=d(),
             orientation_initial=0.5, d_iso_trace=dist(sweeps + 1), n_sweeps=sweeps, converged=True,
             signs=np.ones(6, np.float32), sign_scores=dist(64),
-            candidates=[dict(pattern=i, signs=[1] * 6, score=d(), d_iso_initial=d(), d_iso=d(),
+            candidates=[dict(pattern=i, signs=[1] * 6, sign_score=d(), d_iso_initial=d(), d_iso=d(),
                              orientation_initial=0.5, orientation=0.75) for i in range(draw(st.integers(1, 3)))],
             chosen=0))
         images = np.where(perm >= 0, base_idx_tgt[np.maximum(perm, 0)], -1)
@@ -120,3 +120,18 @@ def test_every_field_means_the_same_for_both_methods(tmp_path):
         path = tmp_path / f"{config.method}.json"
         path.write_text(json_text(d))
         assert json_text(isojax.load_result(path).to_dict()) == path.read_text()
+
+
+def test_a_report_reproduces_its_map(tmp_path, demo48, demo48_tracked):
+    # Everything that changes a map is in the report's config: matching again with it gives the same map.
+    path = tmp_path / "out.json"
+    path.write_text(json_text(demo48_tracked.to_dict()))
+    config = isojax.load_result(path).config
+    assert config == demo48_tracked.config and config.tracked == isojax.TrackedOptions()
+    again = isojax.match(demo48[0], demo48[1], config)
+    np.testing.assert_array_equal(again.dense_map, demo48_tracked.dense_map)
+    paper = isojax.match(demo48[0], demo48[1], isojax.MatchConfig.paper(seed=3, flips="orientation"))
+    path.write_text(json_text(paper.to_dict()))
+    again = isojax.match(demo48[0], demo48[1], isojax.load_result(path).config)
+    np.testing.assert_array_equal(again.images, paper.images)
+    np.testing.assert_array_equal(again.paper.perm, paper.paper.perm)

@@ -169,15 +169,19 @@ def test_a_report_with_a_dense_map_reads_back(tmp_path, demo_result):
     assert back.ground_truth["dense_mean"] == pytest.approx(demo_result.ground_truth["dense_mean"])
 
 
-def test_match_many_runs_the_tracked_method_like_match(demo):
-    moved = shuffle_and_move(demo[1], seed=4).mesh
-    pairs = [(demo[0], demo[1]), (demo[0], moved)]
-    many = isojax.match_many(pairs)
-    for (a, b), r in zip(pairs, many, strict=True):
-        one = isojax.match(a, b)
-        np.testing.assert_array_equal(r.dense_map, one.dense_map)
-        np.testing.assert_array_equal(r.images, one.images)
-        assert r.tracked.winner == one.tracked.winner
+def test_match_many_runs_the_tracked_method_like_match(demo, demo_result):
+    # match_many prepares each shape once (bases, rows) and runs the method on them; match samples and computes its
+    # own. The same maps, and with a ground truth the same scores; the other direction is matched too.
+    many = isojax.match_many([(demo[0], demo[1]), (demo[1], demo[0])], ground_truth="identity")
+    r = many[0]
+    np.testing.assert_array_equal(r.dense_map, demo_result.dense_map)
+    np.testing.assert_array_equal(r.images, demo_result.images)
+    np.testing.assert_array_equal(r.base_idx_tgt, demo_result.base_idx_tgt)
+    assert r.tracked.winner == demo_result.tracked.winner
+    assert r.ground_truth["dense_mean"] == pytest.approx(demo_result.ground_truth["dense_mean"])
+    back = many[1]
+    assert back.method == "tracked" and back.ground_truth["dense_mean"] < 0.02
+    assert set(r.timings) >= {"shapes", "hypotheses", "dense", "ground_truth", "total"}
 
 
 def _write_off(path, mesh):

@@ -1,13 +1,17 @@
 """Per-shape state shared by every pair a shape is in: its diameter, its bases for each role and the Dijkstra rows
 from them, kept in its `MeshGeodesics` and, optionally, in the disk cache (`isojax.geometry.geocache`).
 
-`isojax.match_many` and the evaluation's Dask tasks prepare each shape once with `prepare_shape`; `bases_key` is
-what names a shape's bases in its memo and in the cache.
+`prepare_shape` prepares one shape (the evaluation's Dask tasks call it); `ShapeBook` loads and prepares every
+distinct shape of many pairs once, in processes if asked (`isojax.match_many`); `bases_key` is what names a shape's
+bases in its memo and in the cache.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
+import multiprocessing
+import os
 
 import numpy as np
 
@@ -15,9 +19,10 @@ from ..config import MatchConfig
 from ..errors import IsojaxError
 from .geocache import GeodesicCache, ShapeState, mesh_key
 from .geodesics import MeshGeodesics
-from .sampling import sample_source, sample_target
+from .mesh import load_mesh
+from .sampling import Bases, sample_source, sample_target
 
-__all__ = ["bases_key", "prepare_shape"]
+__all__ = ["bases_key", "prepare_shape", "ShapeBook"]
 
 
 def bases_key(config: MatchConfig, role: str, radius: float | None = None) -> str:
@@ -79,3 +84,135 @@ def prepare_shape(geo: MeshGeodesics, jobs, config: MatchConfig, cache: Geodesic
         stored.add_rows(state.sources, state.rows)
         cache.save(stored)
     return state
+
+
+def _shape_task(source, load_options: dict, jobs, config: MatchConfig, cache_dir):
+    """A worker process's share: load one shape (unless a `Mesh` came), then `prepare_shape`. Returns
+    ``(mesh, state)`` or ``(None, error)``."""
+    try:
+        mesh = load_mesh(source, **load_options)
+        cache = None if cache_dir is None else GeodesicCache(cache_dir)
+        return mesh, prepare_shape(MeshGeodesics(mesh), jobs, config, cache, with_rows=True)
+    except IsojaxError as e:
+        return None, e
+
+
+class _Shape:
+    def __init__(self, source):
+        self.source, self.geo, self.error, self.bases = source, None, None, {}
+
+
+def _shape_id(x):
+    if isinstance(x, (str, os.PathLike)):
+        return ("path", os.path.realpath(os.fspath(x)))
+    return ("object", id(x))
+
+
+class ShapeBook:
+    """Every distinct shape of many pairs, each loaded once with its geodesics prepared (`prepare_shape`; in
+    ``workers`` processes over shapes when several, from ``cache`` when given). Two rounds when ``n_bases`` sets the
+    radius: the targets' bases take the radius their sources found.
+
+    Attributes:
+      pairs: ``[(source, target)]`` indices into ``shapes``; shapes: one entry per distinct shape (a path is one
+        shape however it is spelled; an object is one shape).
+    """
+
+    def __init__(self, pairs, config: MatchConfig, workers: int, cache: GeodesicCache | None):
+        self.config, self.workers, self.cache = config, workers, cache
+        self.index: dict = {}
+        self.shapes: list[_Shape] = []
+        self.pairs = [(self._add(s), self._add(t)) for s, t in pairs]
+        src = sorted({s for s, _ in self.pairs})
+        tgt = sorted({t for _, t in self.pairs})
+        jobs: dict[int, set] = {}
+        for s in src:
+            jobs.setdefault(s, set()).add(("source", None))
+        if config.n_bases is None:
+            for t in tgt:
+                jobs.setdefault(t, set()).add(("target", float(config.radius)))
+        self._prepare(jobs)
+        if config.n_bases is not None:
+            more: dict[int, set] = {}
+            for s, t in self.pairs:
+                b = self.shapes[s].bases.get(bases_key(config, "source"))
+                if isinstance(b, Bases):
+                    more.setdefault(t, set()).add(("target", b.radius))
+            self._prepare(more)
+
+    def _add(self, x) -> int:
+        key = _shape_id(x)
+        if key not in self.index:
+            self.index[key] = len(self.shapes)
+            self.shapes.append(_Shape(x))
+        return self.index[key]
+
+    def _load_options(self) -> dict:
+        c = self.config
+        return dict(largest_component=c.largest_component, allow_nonmanifold=c.allow_nonmanifold)
+
+    def _prepare(self, jobs: dict[int, set]) -> None:
+        todo = {i: sorted(j, key=str) for i, j in jobs.items() if self.shapes[i].error is None}
+        if self.workers and len(todo) > 1:
+            self._prepare_in_processes(todo)
+        else:
+            for i, j in todo.items():
+                self._prepare_here(i, j)
+
+    def _prepare_here(self, i: int, jobs) -> None:
+        sh = self.shapes[i]
+        try:
+            if sh.geo is None:
+                sh.geo = sh.source if isinstance(sh.source, MeshGeodesics) else MeshGeodesics(
+                    load_mesh(sh.source, **self._load_options()))
+            state = prepare_shape(sh.geo, jobs, self.config, self.cache)
+        except IsojaxError as e:
+            sh.error = e
+            return
+        sh.bases.update(state.bases)
+
+    def _prepare_in_processes(self, todo: dict[int, list]) -> None:
+        cache_dir = None if self.cache is None else str(self.cache.folder)
+        ctx = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(max_workers=min(self.workers, len(todo)), mp_context=ctx) as ex:
+            futures = {}
+            for i, jobs in todo.items():
+                sh = self.shapes[i]
+                src = sh.geo.mesh if sh.geo is not None else \
+                    sh.source.mesh if isinstance(sh.source, MeshGeodesics) else sh.source
+                futures[ex.submit(_shape_task, src, self._load_options(), jobs, self.config, cache_dir)] = i
+            for f in concurrent.futures.as_completed(futures):
+                i = futures[f]
+                sh = self.shapes[i]
+                try:
+                    mesh, state = f.result()
+                except (concurrent.futures.BrokenExecutor, OSError, EOFError):  # a worker died: do it here
+                    self._prepare_here(i, todo[i])
+                    continue
+                if mesh is None:
+                    sh.error = state
+                    continue
+                if sh.geo is None:
+                    sh.geo = sh.source if isinstance(sh.source, MeshGeodesics) else MeshGeodesics(mesh)
+                sh.geo.restore(state.diameter, state.sources, state.rows)
+                for spec, b in state.bases.items():
+                    sh.geo.memo.setdefault(spec, b)
+                sh.bases.update(state.bases)
+
+    def pair_inputs(self):
+        """``(ready, failed)``: ``[(i, geo_src, geo_tgt, b_src, b_tgt)]`` and ``[(i, error)]``."""
+        ready, failed = [], []
+        for i, (s, t) in enumerate(self.pairs):
+            S, T = self.shapes[s], self.shapes[t]
+            err = S.error or T.error
+            b_src = S.bases.get(bases_key(self.config, "source")) if err is None else None
+            if err is None and isinstance(b_src, Exception):
+                err = b_src
+            b_tgt = T.bases.get(bases_key(self.config, "target", b_src.radius)) if err is None else None
+            if err is None and isinstance(b_tgt, Exception):
+                err = b_tgt
+            if err is None:
+                ready.append((i, S.geo, T.geo, b_src, b_tgt))
+            else:
+                failed.append((i, err))
+        return ready, failed

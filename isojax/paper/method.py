@@ -110,7 +110,7 @@ def finish(geo_src, geo_tgt, b_src, b_tgt, D_src, D_tgt, spec: SpectralOutput, c
     patterns, scores = np.asarray(spec.patterns), np.asarray(spec.scores, dtype=np.float64)
     signs = sign_patterns(config.k)
     candidates = [
-        dict(pattern=int(p), signs=signs[p].astype(int).tolist(), score=float(scores[p]),
+        dict(pattern=int(p), signs=signs[p].astype(int).tolist(), sign_score=float(scores[p]),
              d_iso_initial=float(cands.d_iso_initial[i]), d_iso=float(cands.d_iso[i]),
              orientation_initial=float(orient_initial[i]), orientation=float(orient[i]))
         for i, p in enumerate(patterns)

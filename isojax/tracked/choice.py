@@ -50,7 +50,7 @@ def evidence(geo_src, geo_tgt, spec_src, spec_tgt, landmark_rows: np.ndarray, zo
         img[: len(d)] = d
         comm = np.linalg.norm(lam_s[:, None] * C - C * lam_t[None, :]) / max(np.linalg.norm(C), 1e-300) / lam_s[-1]
         out.append(dict(
-            spectral=float(spectral_residual(zo.phi_src, zo.mass_src, zo.phi_tgt, jnp.asarray(img, jnp.int32),
+            spectral_residual=float(spectral_residual(zo.phi_src, zo.mass_src, zo.phi_tgt, jnp.asarray(img, jnp.int32),
                                              k=opts.spectral_k)),
             commutativity=float(comm),
             rigidity=float(np.mean(local_rigidity(Vs[probe], Vt[d[probe]], nbr_mask))),

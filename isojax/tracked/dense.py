@@ -30,6 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
+from ..stages.batch import pad
+
 __all__ = ["VERTEX_BUCKET", "vertex_bucket", "RefineResult", "anchor_weights", "refine_vertices", "trilaterate",
            "exact_votes", "exact_dense", "candidate_count", "target_neighborhoods", "zoomout_local", "functional_map",
            "spectral_residual", "local_rigidity", "Landmarks", "fine_landmarks", "refine_images", "ZoomOutInputs",
@@ -343,20 +345,14 @@ class Landmarks(NamedTuple):
 
     def target_rows(self, geo_tgt, images) -> jax.Array:
         """``[P, Vt_padded]`` normalised target rows from ``images`` (``[n]`` vertices; padding far, 1e3)."""
-        return jnp.asarray(_pad(geo_tgt.normalized_rows(images), (self.size, self.size_tgt), self.D.dtype, 1e3))
-
-
-def _pad(A, shape, dtype=None, fill=0) -> np.ndarray:
-    out = np.full(shape, fill, dtype=np.asarray(A).dtype if dtype is None else dtype)
-    out[tuple(slice(0, k) for k in np.shape(A))] = A
-    return out
+        return jnp.asarray(pad(geo_tgt.normalized_rows(images), (self.size, self.size_tgt), self.D.dtype, 1e3))
 
 
 def fine_landmarks(geo_src, geo_tgt, fine) -> Landmarks:
     """The `Landmarks` of a fine `isojax.tracked.hypotheses.Level` (Dijkstra rows from its source bases)."""
     dt = fine.pair.D_src.dtype
     rows = geo_src.normalized_rows(fine.b_src.base_idx)
-    padded = jnp.asarray(_pad(rows, (fine.pair.size, vertex_bucket(geo_src.n_vertices)), dt, 10.0))
+    padded = jnp.asarray(pad(rows, (fine.pair.size, vertex_bucket(geo_src.n_vertices)), dt, 10.0))
     return Landmarks(fine.b_src.base_idx, rows, padded, jnp.asarray(fine.pair.D_src), np.asarray(fine.pair.mask_src),
                      geo_tgt.n_vertices, vertex_bucket(geo_tgt.n_vertices))
 
@@ -403,11 +399,11 @@ def zoomout_inputs(spec_src, spec_tgt, V_tgt: np.ndarray, *, n_neighbors: int, n
     rng = np.random.default_rng(seed)
     sub = np.arange(nv) if n_subsample >= nv else np.sort(rng.choice(nv, n_subsample, replace=False))
     return ZoomOutInputs(
-        phi_src=jnp.asarray(_pad(spec_src.evecs, (Vs, spec_src.evecs.shape[1]), dtype)),
-        mass_src=jnp.asarray(_pad(spec_src.mass, (Vs,), dtype)),
-        phi_tgt=jnp.asarray(_pad(spec_tgt.evecs, (Vt, spec_tgt.evecs.shape[1]), dtype)),
-        neighbors=jnp.asarray(_pad(nb, (Vt, nb.shape[1]))),
-        subsample=jnp.asarray(_pad(sub, (min(n_subsample, Vs),), fill=int(sub[0]))))
+        phi_src=jnp.asarray(pad(spec_src.evecs, (Vs, spec_src.evecs.shape[1]), dtype)),
+        mass_src=jnp.asarray(pad(spec_src.mass, (Vs,), dtype)),
+        phi_tgt=jnp.asarray(pad(spec_tgt.evecs, (Vt, spec_tgt.evecs.shape[1]), dtype)),
+        neighbors=jnp.asarray(pad(nb, (Vt, nb.shape[1]))),
+        subsample=jnp.asarray(pad(sub, (min(n_subsample, Vs),), fill=int(sub[0]))))
 
 
 def dense_map(lm: Landmarks, tgt_rows: jax.Array, matched: np.ndarray, zo: ZoomOutInputs, *, k: int, n_cand: int,
@@ -457,5 +453,5 @@ def snap_exact(geo_tgt, dense: np.ndarray, lm: Landmarks, *, k: int, n_cand: int
             break
         img = np.where(move, best[:n].astype(np.int64), img)
     out = exact_dense(lm.rows_padded, lm.target_rows(geo_tgt, img), jnp.asarray(lm.mask), lm.D,
-                      jnp.asarray(_pad(dense, (lm.rows_padded.shape[1],)), jnp.int32), k=k, n_cand=n_cand, tol=tol)
+                      jnp.asarray(pad(dense, (lm.rows_padded.shape[1],)), jnp.int32), k=k, n_cand=n_cand, tol=tol)
     return np.asarray(out, dtype=np.int64)[: len(dense)], True

@@ -70,7 +70,7 @@ class Hypotheses(NamedTuple):
       perm: ``[M, n]`` int64 matched target base per source base (-1 none) after greedy.
       perm_initial: ``[M, n]`` the same before greedy.
       d_iso, d_iso_initial: ``[M]`` D_iso (normalised) after and before greedy.
-      pattern: ``[M]`` the sign pattern each hypothesis descends from; score: ``[M]`` its alignment cost L.
+      pattern: ``[M]`` the sign pattern each hypothesis descends from; sign_score: ``[M]`` its alignment cost L.
     """
 
     perm: np.ndarray
@@ -78,15 +78,15 @@ class Hypotheses(NamedTuple):
     d_iso: np.ndarray
     d_iso_initial: np.ndarray
     pattern: np.ndarray
-    score: np.ndarray
+    sign_score: np.ndarray
 
 
-def _hypotheses(level: Level, cands: Candidates, pattern, score) -> Hypotheses:
+def _hypotheses(level: Level, cands: Candidates, pattern, sign_score) -> Hypotheses:
     n = level.n
     return Hypotheses(np.asarray(cands.perm)[:, :n].astype(np.int64),
                       np.asarray(cands.perm_initial)[:, :n].astype(np.int64),
                       np.asarray(cands.d_iso, np.float64), np.asarray(cands.d_iso_initial, np.float64),
-                      np.asarray(pattern), np.asarray(score, np.float64))
+                      np.asarray(pattern), np.asarray(sign_score, np.float64))
 
 
 def build_coarse(level: Level, config: MatchConfig) -> tuple[Hypotheses, np.ndarray]:
@@ -145,7 +145,7 @@ def carry_to_fine(geo_src, geo_tgt, coarse: Level, fine: Level, hyp: Hypotheses,
     perm0 = hungarian_all(C, p.mask_src, p.mask_tgt)
     cands = refine_stage(p.D_src, p.D_tgt, perm0, p.mask_src, p.mask_tgt,
                          neighbor_cutoff=config.neighbor_cutoff(fine.radius), **config.greedy_options()._asdict())
-    return _hypotheses(fine, cands, hyp.pattern, hyp.score)
+    return _hypotheses(fine, cands, hyp.pattern, hyp.sign_score)
 
 
 def orientation_of(geo_src, geo_tgt, level: Level, hyp: Hypotheses, config: MatchConfig) -> np.ndarray:

@@ -104,7 +104,7 @@ def _result(geo_src, geo_tgt, coarse: Level, coarse_hyp: Hypotheses, fine_hyp: H
     signs = sign_patterns(config.k)
     survived = set(report.survivors)
     hypotheses = [dict(pattern=int(coarse_hyp.pattern[i]), signs=signs[coarse_hyp.pattern[i]].astype(int).tolist(),
-                       score=float(coarse_hyp.score[i]), d_iso_coarse=float(coarse_hyp.d_iso[i]),
+                       sign_score=float(coarse_hyp.sign_score[i]), d_iso_coarse=float(coarse_hyp.d_iso[i]),
                        d_iso_fine=float(fine_hyp.d_iso[i]), orientation_fine=float(orient[i]), survived=i in survived,
                        choice_score=report.scores.get(i))
                   for i in range(len(coarse_hyp.perm))]
