@@ -53,6 +53,18 @@ def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
 _SPECTRA: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Mesh -> {k: Spectrum}
 
 
+def single_threaded_blas():
+    """A context in which BLAS runs on one thread (threadpoolctl), restored on exit.
+
+    ARPACK's Lanczos steps are BLAS calls on thin ``[nv, ~2k]`` blocks, too small to gain from threads; with other work
+    on the cores (the other shape's stages, a second process, a busy machine) OpenBLAS's spinning threads made one 5K
+    spectrum take 1-7 s instead of 0.3 s (measured on the 2-core development machine).
+    """
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
 def spectrum(mesh, k: int = 80) -> Spectrum:
     """The ``k`` smallest Laplace-Beltrami eigenpairs of ``mesh`` (an isojax `Mesh`) scaled to unit area, computed
     once per mesh and ``k`` (a shape in many pairs is solved once)."""
@@ -66,8 +78,12 @@ def spectrum(mesh, k: int = 80) -> Spectrum:
     s = 1.0 / np.sqrt(mesh.area)
     L = cotangent_laplacian(mesh.vertices * s, mesh.faces)
     mass = mesh.vertex_areas * s * s
+    # A seeded start vector: ARPACK's own continues one random stream through a process, so the eigenvectors (to
+    # rounding) and the iteration count would depend on how many spectra the process solved before.
+    v0 = np.random.default_rng(0).standard_normal(mesh.n_vertices)
     try:
-        evals, evecs = sla.eigsh(L, k=k, M=sp.diags(mass), sigma=-1e-3, which="LM")
+        with single_threaded_blas():
+            evals, evecs = sla.eigsh(L, k=k, M=sp.diags(mass), sigma=-1e-3, which="LM", v0=v0)
     except (RuntimeError, sla.ArpackError) as e:  # pragma: no cover - a degenerate mesh passes validation rarely
         raise IsojaxError(f"{mesh.name}: the Laplace-Beltrami eigenproblem failed ({' '.join(str(e).split())}); "
                           "repair the mesh (degenerate triangles), or use MatchConfig.paper()") from None
