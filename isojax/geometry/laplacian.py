@@ -50,7 +50,7 @@ def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
     return (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsr()
 
 
-_SPECTRA: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Mesh -> {k: Spectrum}
+_SPECTRA: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Mesh -> {k: Spectrum, "mean_curvature": H}
 
 
 def single_threaded_blas():
@@ -65,13 +65,18 @@ def single_threaded_blas():
     return threadpool_limits(limits=1, user_api="blas")
 
 
+def _memo(mesh) -> dict:
+    """The per-mesh memo of this module (a fresh dict for a mesh that cannot be weakly referenced)."""
+    try:
+        return _SPECTRA.setdefault(mesh, {})
+    except TypeError:
+        return {}
+
+
 def spectrum(mesh, k: int = 80) -> Spectrum:
     """The ``k`` smallest Laplace-Beltrami eigenpairs of ``mesh`` (an isojax `Mesh`) scaled to unit area, computed
     once per mesh and ``k`` (a shape in many pairs is solved once)."""
-    try:
-        memo = _SPECTRA.setdefault(mesh, {})
-    except TypeError:  # not weak-referenceable
-        memo = {}
+    memo = _memo(mesh)
     if k in memo:
         return memo[k]
     k = int(min(k, mesh.n_vertices - 2))
@@ -113,9 +118,15 @@ def wks(spec: Spectrum, energies: np.ndarray, sigma: float) -> np.ndarray:
 
 def mean_curvature(mesh) -> np.ndarray:
     """``[nv]`` signed mean curvature (positive where the surface is convex, outward normals), times the mesh's
-    sqrt(area) so it is scale free: H_i = (L x)_i . n_i / (2 A_i) with the cotangent Laplacian L."""
-    from .orientation import vertex_normals
+    sqrt(area) so it is scale free: H_i = (L x)_i . n_i / (2 A_i) with the cotangent Laplacian L. Computed once per
+    mesh (read-only)."""
+    memo = _memo(mesh)
+    if "mean_curvature" not in memo:
+        from .orientation import vertex_normals
 
-    V, F = mesh.vertices, mesh.faces
-    Hn = (cotangent_laplacian(V, F) @ V) / (2.0 * np.maximum(mesh.vertex_areas, 1e-300)[:, None])
-    return np.einsum("ij,ij->i", Hn, vertex_normals(V, F)) * np.sqrt(mesh.area)
+        V, F = mesh.vertices, mesh.faces
+        Hn = (cotangent_laplacian(V, F) @ V) / (2.0 * np.maximum(mesh.vertex_areas, 1e-300)[:, None])
+        H = np.einsum("ij,ij->i", Hn, vertex_normals(V, F)) * np.sqrt(mesh.area)
+        H.setflags(write=False)
+        memo["mean_curvature"] = H
+    return memo["mean_curvature"]

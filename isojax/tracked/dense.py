@@ -23,6 +23,7 @@ counts, batch sizes, ZoomOut's schedule) and array shapes trigger recompilation:
 from __future__ import annotations
 
 import functools
+import weakref
 from typing import NamedTuple
 
 import jax
@@ -33,9 +34,9 @@ from scipy.spatial import cKDTree
 from ..stages.batch import pad
 
 __all__ = ["VERTEX_BUCKET", "vertex_bucket", "RefineResult", "anchor_weights", "refine_vertices", "trilaterate",
-           "exact_votes", "exact_dense", "candidate_count", "target_neighborhoods", "zoomout_local", "functional_map",
-           "spectral_residual", "local_rigidity", "Landmarks", "fine_landmarks", "refine_images", "ZoomOutInputs",
-           "zoomout_inputs", "dense_map", "snap_exact"]
+           "exact_votes", "exact_dense", "candidate_count", "target_neighborhoods", "mesh_neighborhoods",
+           "zoomout_local", "functional_map", "spectral_residual", "local_rigidity", "Landmarks", "fine_landmarks",
+           "refine_images", "ZoomOutInputs", "zoomout_inputs", "dense_map", "snap_exact"]
 
 #: Vertex counts are padded to a multiple of this for the dense kernels (FAUST's 4998-5003 vertices share one size).
 VERTEX_BUCKET = 512
@@ -234,6 +235,22 @@ def target_neighborhoods(V_tgt: np.ndarray, n_nb: int) -> np.ndarray:
     return np.asarray(idx, dtype=np.int32).reshape(len(V_tgt), -1)
 
 
+_NEIGHBORHOODS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Mesh -> {n_nb: neighbourhoods}
+
+
+def mesh_neighborhoods(mesh, n_nb: int) -> np.ndarray:
+    """`target_neighborhoods` of a `Mesh`'s vertices, computed once per mesh and ``n_nb`` (read-only)."""
+    try:
+        memo = _NEIGHBORHOODS.setdefault(mesh, {})
+    except TypeError:
+        memo = {}
+    if n_nb not in memo:
+        nb = target_neighborhoods(mesh.vertices, n_nb)
+        nb.setflags(write=False)
+        memo[n_nb] = nb
+    return memo[n_nb]
+
+
 def functional_map(phi_s: jax.Array, mass_s: jax.Array, phi_t: jax.Array, img: jax.Array, k: int) -> jax.Array:
     """``[k, k]`` C = Phi_S^T M_S Phi_T[img] (first k basis functions; mass-orthonormal bases)."""
     return (phi_s[:, :k] * mass_s[:, None]).T @ phi_t[img, :k]
@@ -390,12 +407,12 @@ class ZoomOutInputs(NamedTuple):
     subsample: jax.Array
 
 
-def zoomout_inputs(spec_src, spec_tgt, V_tgt: np.ndarray, *, n_neighbors: int, n_subsample: int, seed: int,
+def zoomout_inputs(spec_src, spec_tgt, mesh_tgt, *, n_neighbors: int, n_subsample: int, seed: int,
                    dtype) -> ZoomOutInputs:
-    """`ZoomOutInputs` of two spectra: the target's 3D neighbourhoods, a seeded subsample of source vertices."""
+    """`ZoomOutInputs` of two spectra: the target mesh's 3D neighbourhoods, a seeded subsample of source vertices."""
     nv, nvt = len(spec_src.mass), len(spec_tgt.mass)
     Vs, Vt = vertex_bucket(nv), vertex_bucket(nvt)
-    nb = target_neighborhoods(V_tgt, n_neighbors)
+    nb = mesh_neighborhoods(mesh_tgt, n_neighbors)
     rng = np.random.default_rng(seed)
     sub = np.arange(nv) if n_subsample >= nv else np.sort(rng.choice(nv, n_subsample, replace=False))
     return ZoomOutInputs(

@@ -60,7 +60,7 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
     with timer("dense"):  # trilateration from the refined matches, then ZoomOut near each image
         n_cand = candidate_count(lm.rows, fine.radius, geo_tgt.n_vertices, geo_src.n_vertices,
                                  factor=opts.candidate_factor)
-        zo = zoomout_inputs(spec_src, spec_tgt, geo_tgt.mesh.vertices, n_neighbors=opts.zoomout_neighbors,
+        zo = zoomout_inputs(spec_src, spec_tgt, geo_tgt.mesh, n_neighbors=opts.zoomout_neighbors,
                             n_subsample=opts.zoomout_subsample, seed=seeds.subsample, dtype=dtype)
         maps = {h: dense_map(lm, lm.target_rows(geo_tgt, images[h]), matched[h], zo, k=opts.trilateration_k,
                              n_cand=n_cand, eps=opts.trilateration_eps * r, schedule=opts.zoomout) for h in matched}
