@@ -65,3 +65,33 @@ def test_an_unwritable_cache_folder_is_a_warning(small_blob, tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.warns(CacheWarning, match="cannot write"):
         prepare_shape(isojax.MeshGeodesics(small_blob), JOBS, CONFIG, GeodesicCache(tmp_path / "file" / "sub"))
+
+
+def test_the_tracked_methods_spectra_and_fine_bases_are_cached_too(small_blob, tmp_path, monkeypatch):
+    from isojax.geometry import laplacian
+    from isojax.geometry.sampling import bases_key
+    from isojax.geometry.shapes import jobs_of
+
+    config = isojax.MatchConfig(radius=0.2)
+    jobs = jobs_of(config, "source")
+    assert ("fine_source", 0.2) in jobs
+    cache = GeodesicCache(tmp_path)
+    first = prepare_shape(isojax.MeshGeodesics(small_blob), jobs, config, cache, spectrum_k=20)
+    fine = first.bases[bases_key(config, "fine_source", 0.2)]
+    assert fine.radius == pytest.approx(0.1) and 20 in first.spectra
+    # A fresh mesh of the same content: the spectrum comes from the file, ARPACK is not called.
+    fresh = isojax.load_mesh((small_blob.vertices.copy(), small_blob.faces.copy()))
+
+    def no_arpack(*a, **k):
+        raise AssertionError("the spectrum was recomputed")
+
+    monkeypatch.setattr(laplacian.sla, "eigsh", no_arpack)
+    geo = isojax.MeshGeodesics(fresh)
+    again = prepare_shape(geo, jobs, config, cache, spectrum_k=20)
+    np.testing.assert_array_equal(again.spectra[20].evecs, first.spectra[20].evecs)
+    assert laplacian.spectrum(fresh, 20) is again.spectra[20]
+    np.testing.assert_array_equal(again.bases[bases_key(config, "fine_source", 0.2)].base_idx, fine.base_idx)
+    # ... and the tracked method's own fine sampling finds them in the shape's memo.
+    from isojax.geometry.sampling import sample_fine
+
+    assert sample_fine(geo, 0.2, config, "fine_source") is again.bases[bases_key(config, "fine_source", 0.2)]

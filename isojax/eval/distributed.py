@@ -36,16 +36,17 @@ def _shape_task(role: str, path, config: MatchConfig, proto: dict, seed: int, ca
     """Wave 1: one shape's geodesics into the cache. Returns a one-line error, or "" (the chunk tasks then skip
     the shape's pairs with that reason themselves)."""
     from ..geometry.geocache import GeodesicCache
-    from ..geometry.shapes import prepare_shape
+    from ..geometry.shapes import jobs_of, prepare_shape
 
     cache = _shape_cache(seed, proto)
     try:
         geo = cache.source(path) if role == "source" else cache.target(path)[0]
         if role == "source":
-            jobs = [("source", None)]
+            jobs = jobs_of(config, "source")
         else:  # with n_bases the target's radius is its source's, found in the chunk task
-            jobs = [("target", float(config.radius))] if config.n_bases is None else []
-        prepare_shape(geo, jobs, config, GeodesicCache(cache_dir))
+            jobs = jobs_of(config, "target", float(config.radius)) if config.n_bases is None else []
+        k = config.tracked.n_eigenpairs if config.method == "tracked" else None
+        prepare_shape(geo, jobs, config, GeodesicCache(cache_dir), spectrum_k=k)
     except IsojaxError as e:
         return " ".join(str(e).split())
     return ""

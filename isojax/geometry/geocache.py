@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .._files import atomic_write
+from .laplacian import Spectrum
 from .sampling import Bases
 
 __all__ = ["FORMAT", "CacheWarning", "mesh_key", "ShapeState", "GeodesicCache"]
@@ -52,7 +53,10 @@ class ShapeState:
       diameter: `MeshGeodesics.diameter`, or None if not computed yet.
       sources: ``[s]`` int64 vertices whose full Dijkstra rows are in ``rows``.
       rows: ``[s, nv]`` float64 rows, mesh units.
-      bases: ``{spec: Bases}`` sampled bases, keyed by a JSON text of what chose them (see `isojax.many`).
+      bases: ``{spec: Bases}`` sampled bases, keyed by a JSON text of what chose them
+        (`isojax.geometry.shapes.bases_key`).
+      spectra: ``{k: Spectrum}`` Laplace-Beltrami eigenpairs (`isojax.geometry.laplacian.spectrum`) of the tracked
+        method.
     """
 
     key: str
@@ -61,6 +65,7 @@ class ShapeState:
     sources: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
     rows: np.ndarray | None = None
     bases: dict = dataclasses.field(default_factory=dict)
+    spectra: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
         if self.rows is None:
@@ -140,7 +145,13 @@ class GeodesicCache:
         d = meta["diameter"]
         if d is not None and not (np.isfinite(d) and d > 0):
             raise ValueError(f"diameter {d}")
-        return ShapeState(key, n_vertices, d, sources, rows, bases)
+        spectra = {}
+        for k in meta.get("spectra", []):
+            evals, evecs, mass = (arrays[f"s{k}_{x}"] for x in ("evals", "evecs", "mass"))
+            if evecs.shape != (n_vertices, len(evals)) or mass.shape != (n_vertices,):
+                raise ValueError(f"malformed spectrum {k}")
+            spectra[int(k)] = Spectrum(evals, evecs, mass)
+        return ShapeState(key, n_vertices, d, sources, rows, bases, spectra)
 
     def save(self, state: ShapeState) -> None:
         """Write ``state`` to its file (atomically); a failure to write is a `CacheWarning`, not an error."""
@@ -150,9 +161,11 @@ class GeodesicCache:
             bases.append({"spec": spec, "radius": b.radius, "rule": b.rule})
             arrays.update({f"b{j}_idx": b.base_idx, f"b{j}_indptr": b.patch_indptr,
                            f"b{j}_indices": b.patch_indices})
+        for k, sp in state.spectra.items():
+            arrays.update({f"s{k}_evals": sp.evals, f"s{k}_evecs": sp.evecs, f"s{k}_mass": sp.mass})
         arrays = {k: np.ascontiguousarray(v) for k, v in arrays.items()}
         meta = json.dumps({"format": FORMAT, "key": state.key, "n_vertices": state.n_vertices,
-                           "diameter": state.diameter, "bases": bases})
+                           "diameter": state.diameter, "bases": bases, "spectra": sorted(state.spectra)})
         buf = io.BytesIO()
         np.savez(buf, meta=np.array(meta), digest=np.array(_digest(meta, arrays)), **arrays)
         try:

@@ -18,7 +18,8 @@ import scipy.sparse.linalg as sla
 
 from ..errors import IsojaxError
 
-__all__ = ["Spectrum", "cotangent_laplacian", "spectrum", "wks_energies", "wks", "mean_curvature"]
+__all__ = ["Spectrum", "cotangent_laplacian", "spectrum", "known_spectrum", "remember_spectrum", "wks_energies", "wks",
+           "mean_curvature"]
 
 
 class Spectrum(NamedTuple):
@@ -79,7 +80,7 @@ def spectrum(mesh, k: int = 80) -> Spectrum:
     memo = _memo(mesh)
     if k in memo:
         return memo[k]
-    k = int(min(k, mesh.n_vertices - 2))
+    requested, k = k, int(min(k, mesh.n_vertices - 2))
     s = 1.0 / np.sqrt(mesh.area)
     L = cotangent_laplacian(mesh.vertices * s, mesh.faces)
     mass = mesh.vertex_areas * s * s
@@ -94,8 +95,21 @@ def spectrum(mesh, k: int = 80) -> Spectrum:
                           "repair the mesh (degenerate triangles), or use MatchConfig.paper()") from None
     order = np.argsort(evals)
     out = Spectrum(np.maximum(evals[order], 0.0), evecs[:, order], mass)
-    memo[k] = out
+    memo[requested] = out
     return out
+
+
+def known_spectrum(mesh, k: int) -> Spectrum | None:
+    """`spectrum` ``(mesh, k)`` if this process has it (computed or remembered), else None."""
+    return _memo(mesh).get(k)
+
+
+def remember_spectrum(mesh, k: int, spec: Spectrum) -> None:
+    """Make ``spec`` what `spectrum` ``(mesh, k)`` returns (one read from the disk cache, or from a worker)."""
+    try:
+        _SPECTRA.setdefault(mesh, {})[k] = spec
+    except TypeError:  # not weak-referenceable: nothing to remember it by
+        pass
 
 
 def wks_energies(spec_a: Spectrum, spec_b: Spectrum, n: int = 32) -> tuple[np.ndarray, float]:

@@ -9,6 +9,7 @@ cover the surface. Hands `Bases` (indices, radius, patch members) to the distanc
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import warnings
 from typing import Literal
@@ -20,7 +21,7 @@ from ..errors import ConfigError
 from .geodesics import MeshGeodesics
 
 __all__ = ["Bases", "sample_bases", "bases_for_count", "bases_from_vertices", "min_radius", "sample_pair",
-           "sample_source", "sample_target", "given_bases"]
+           "sample_source", "sample_target", "sample_fine", "given_bases", "bases_key"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -241,6 +242,35 @@ def sample_target(geo_tgt, radius: float, config: MatchConfig) -> Bases:
     """The target's half of `sample_pair`: the source's radius, independent choices (seed `Seeds.target`), as the
     paper samples each shape on its own."""
     return sample_bases(geo_tgt, radius, rule=config.sampling, seed=config.seeds.target, min_bases=config.k + 1)
+
+
+def bases_key(config: MatchConfig, role: str, radius: float | None = None) -> str:
+    """What chooses a shape's bases, as a JSON text (the key of `MeshGeodesics.memo` and of the disk cache): the
+    sampling options of `sample_source` (``role="source"``), of `sample_target` at ``radius``, or of `sample_fine`
+    (``"fine_source"``, ``"fine_target"``) at the coarse ``radius``."""
+    d = dict(role=role, sampling=config.sampling, seed=config.seed, k=config.k, radius=radius)
+    if role == "source":
+        d.update(radius=float(config.radius), n_bases=config.n_bases)
+    elif role.startswith("fine"):
+        d.update(fine_factor=config.tracked.fine_factor, min_bases=config.tracked.min_fine_bases)
+    return json.dumps(d, sort_keys=True)
+
+
+def sample_fine(geo, radius: float, config: MatchConfig, role: str) -> Bases:
+    """The tracked method's fine bases of one shape (``role``: ``"fine_source"`` or ``"fine_target"``):
+    ``tracked.fine_factor`` times the coarse ``radius``, seeded by `Seeds.fine_source` / `Seeds.fine_target`, each
+    shape on its own. Kept in ``geo.memo`` (`bases_key`), so a shape in many pairs, or prepared beforehand
+    (`isojax.geometry.shapes.prepare_shape`), is sampled once."""
+    key = bases_key(config, role, radius)
+    memo = getattr(geo, "memo", None)
+    if memo is not None and isinstance(memo.get(key), Bases):
+        return memo[key]
+    opts, seeds = config.tracked, config.seeds
+    seed = seeds.fine_source if role == "fine_source" else seeds.fine_target
+    b = sample_bases(geo, radius * opts.fine_factor, rule=config.sampling, seed=seed, min_bases=opts.min_fine_bases)
+    if memo is not None:
+        memo[key] = b
+    return b
 
 
 def given_bases(geo_src, geo_tgt, bases, config: MatchConfig) -> tuple[Bases, Bases]:

@@ -9,7 +9,6 @@ bases in its memo and in the cache.
 from __future__ import annotations
 
 import concurrent.futures
-import json
 import multiprocessing
 import os
 
@@ -19,32 +18,44 @@ from ..config import MatchConfig
 from ..errors import IsojaxError
 from .geocache import GeodesicCache, ShapeState, mesh_key
 from .geodesics import MeshGeodesics
+from .laplacian import known_spectrum, remember_spectrum, spectrum
 from .mesh import load_mesh
-from .sampling import Bases, sample_source, sample_target
+from .sampling import Bases, bases_key, sample_fine, sample_source, sample_target
 
-__all__ = ["bases_key", "prepare_shape", "ShapeBook"]
+__all__ = ["bases_key", "prepare_shape", "ShapeBook", "jobs_of"]
 
 
-def bases_key(config: MatchConfig, role: str, radius: float | None = None) -> str:
-    """What chooses a shape's bases (the key of its memo and of the cache): the sampling options of
-    `sample_source` (``role="source"``) or of `sample_target` at ``radius``."""
-    d = dict(role=role, sampling=config.sampling, seed=config.seed, k=config.k, radius=radius)
+def jobs_of(config: MatchConfig, role: str, radius: float | None = None) -> list:
+    """The `prepare_shape` jobs of a shape in ``role`` (``"source"`` or ``"target"`` at ``radius``): its coarse
+    bases, and for the tracked method with a known radius its fine bases too."""
+    jobs = [(role, None if role == "source" else radius)]
+    if config.method == "tracked" and config.n_bases is None:
+        jobs.append((f"fine_{role}", float(config.radius)))
+    return jobs
+
+
+def _sample(geo, role: str, radius, config: MatchConfig) -> Bases:
     if role == "source":
-        d.update(radius=float(config.radius), n_bases=config.n_bases)
-    return json.dumps(d, sort_keys=True)
+        return sample_source(geo, config)
+    if role == "target":
+        return sample_target(geo, radius, config)
+    return sample_fine(geo, radius, config, role)
 
 
 def prepare_shape(geo: MeshGeodesics, jobs, config: MatchConfig, cache: GeodesicCache | None = None, *,
-                  with_rows: bool = False) -> ShapeState:
-    """A shape's diameter, its bases for each job and the Dijkstra rows from them: from ``geo`` itself (its `memo`
-    and row cache) where it has them, else from ``cache``, else computed (and written back to ``cache``).
+                  with_rows: bool = False, spectrum_k: int | None = None) -> ShapeState:
+    """A shape's diameter, its bases for each job, the Dijkstra rows from them and (for the tracked method) its
+    Laplace-Beltrami spectrum: from ``geo`` itself (its `memo`, row cache and mesh) where it has them, else from
+    ``cache``, else computed (and written back to ``cache``).
 
     Args:
       geo: the shape (its row cache and `memo` are filled).
-      jobs: ``("source", None)`` and/or ``("target", radius)``: `sample_source` / `sample_target` calls.
+      jobs: ``(role, radius)`` pairs: ``("source", None)``, ``("target", radius)`` (`sample_source`,
+        `sample_target`), ``("fine_source", radius)``, ``("fine_target", radius)`` (`sample_fine`; see `jobs_of`).
       config: the sampling options.
       cache: optional disk cache.
       with_rows: also return the rows from every base in ``sources``/``rows`` (to ship them to another process).
+      spectrum_k: also the `spectrum` of this many eigenpairs (in ``spectra``; remembered for the mesh).
 
     Returns:
       the `ShapeState` of the jobs' bases; a job whose sampling failed has its `IsojaxError` in place of its `Bases`.
@@ -53,7 +64,8 @@ def prepare_shape(geo: MeshGeodesics, jobs, config: MatchConfig, cache: Geodesic
 
     def known():
         return all(s in geo.memo for s in specs) and "diameter" in geo.__dict__ and all(
-            geo.has_rows(b.base_idx) for s in specs if not isinstance(b := geo.memo[s], Exception))
+            geo.has_rows(b.base_idx) for s in specs if not isinstance(b := geo.memo[s], Exception)) and (
+            spectrum_k is None or known_spectrum(geo.mesh, spectrum_k) is not None)
 
     stored = None
     if cache is not None and not known():
@@ -61,38 +73,47 @@ def prepare_shape(geo: MeshGeodesics, jobs, config: MatchConfig, cache: Geodesic
         geo.restore(stored.diameter, stored.sources, stored.rows)
         for s, b in stored.bases.items():
             geo.memo.setdefault(s, b)
+        for k, sp in stored.spectra.items():
+            if known_spectrum(geo.mesh, k) is None:
+                remember_spectrum(geo.mesh, k, sp)
     changed = stored is not None and stored.diameter is None
     for s, (role, radius) in specs.items():
         if s not in geo.memo:
             try:
-                geo.memo[s] = sample_source(geo, config) if role == "source" else sample_target(geo, radius, config)
+                geo.memo[s] = _sample(geo, role, radius, config)
                 changed = True
             except IsojaxError as e:
                 geo.memo[s] = e
     bases = {s: geo.memo[s] for s in specs}
+    spectra = {}
+    if spectrum_k is not None:
+        changed |= stored is not None and spectrum_k not in stored.spectra
+        spectra[spectrum_k] = spectrum(geo.mesh, spectrum_k)
     need = [b.base_idx for b in bases.values() if not isinstance(b, Exception)]
     need = np.unique(np.concatenate(need)) if need else np.zeros(0, np.int64)
     if not geo.has_rows(need):
         geo.rows(need)  # one scipy call for the missing rows, cached in geo
         changed = True
-    state = ShapeState("" if stored is None else stored.key, geo.n_vertices, geo.diameter, bases=bases)
+    state = ShapeState("" if stored is None else stored.key, geo.n_vertices, geo.diameter, bases=bases,
+                       spectra=spectra)
     if with_rows or (stored is not None and changed):
         state.sources, state.rows = need, geo.rows(need)
     if stored is not None and changed:
         stored.diameter = state.diameter
         stored.bases.update({s: b for s, b in bases.items() if not isinstance(b, Exception)})
         stored.add_rows(state.sources, state.rows)
+        stored.spectra.update(spectra)
         cache.save(stored)
     return state
 
 
-def _shape_task(source, load_options: dict, jobs, config: MatchConfig, cache_dir):
+def _shape_task(source, load_options: dict, jobs, config: MatchConfig, cache_dir, spectrum_k=None):
     """A worker process's share: load one shape (unless a `Mesh` came), then `prepare_shape`. Returns
     ``(mesh, state)`` or ``(None, error)``."""
     try:
         mesh = load_mesh(source, **load_options)
         cache = None if cache_dir is None else GeodesicCache(cache_dir)
-        return mesh, prepare_shape(MeshGeodesics(mesh), jobs, config, cache, with_rows=True)
+        return mesh, prepare_shape(MeshGeodesics(mesh), jobs, config, cache, with_rows=True, spectrum_k=spectrum_k)
     except IsojaxError as e:
         return None, e
 
@@ -127,10 +148,12 @@ class ShapeBook:
         tgt = sorted({t for _, t in self.pairs})
         jobs: dict[int, set] = {}
         for s in src:
-            jobs.setdefault(s, set()).add(("source", None))
+            jobs.setdefault(s, set()).update(jobs_of(config, "source"))
         if config.n_bases is None:
             for t in tgt:
-                jobs.setdefault(t, set()).add(("target", float(config.radius)))
+                jobs.setdefault(t, set()).update(jobs_of(config, "target", float(config.radius)))
+        # The tracked method's spectra are per shape too: computed here with the rest (in the workers, if any).
+        self.spectrum_k = config.tracked.n_eigenpairs if config.method == "tracked" else None
         self._prepare(jobs)
         if config.n_bases is not None:
             more: dict[int, set] = {}
@@ -165,7 +188,7 @@ class ShapeBook:
             if sh.geo is None:
                 sh.geo = sh.source if isinstance(sh.source, MeshGeodesics) else MeshGeodesics(
                     load_mesh(sh.source, **self._load_options()))
-            state = prepare_shape(sh.geo, jobs, self.config, self.cache)
+            state = prepare_shape(sh.geo, jobs, self.config, self.cache, spectrum_k=self.spectrum_k)
         except IsojaxError as e:
             sh.error = e
             return
@@ -180,7 +203,8 @@ class ShapeBook:
                 sh = self.shapes[i]
                 src = sh.geo.mesh if sh.geo is not None else \
                     sh.source.mesh if isinstance(sh.source, MeshGeodesics) else sh.source
-                futures[ex.submit(_shape_task, src, self._load_options(), jobs, self.config, cache_dir)] = i
+                futures[ex.submit(_shape_task, src, self._load_options(), jobs, self.config, cache_dir,
+                                  self.spectrum_k)] = i
             for f in concurrent.futures.as_completed(futures):
                 i = futures[f]
                 sh = self.shapes[i]
@@ -197,6 +221,8 @@ class ShapeBook:
                 sh.geo.restore(state.diameter, state.sources, state.rows)
                 for spec, b in state.bases.items():
                     sh.geo.memo.setdefault(spec, b)
+                for k, sp in state.spectra.items():
+                    remember_spectrum(sh.geo.mesh, k, sp)
                 sh.bases.update(state.bases)
 
     def pair_inputs(self):

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..config import MatchConfig
 from ..geometry.orientation import neighbor_triples, orientation_agreement, tangent_directions
-from ..geometry.sampling import Bases, sample_bases
+from ..geometry.sampling import Bases, sample_fine
 from ..stages.batch import Candidates, PaddedPair, hungarian_all, pad, pad_pair, refine_stage, run_stages
 
 __all__ = ["Level", "make_level", "fine_bases", "Hypotheses", "build_coarse", "fine_prediction_cost", "carry_to_fine",
@@ -104,11 +104,8 @@ def build_coarse(level: Level, config: MatchConfig) -> tuple[Hypotheses, np.ndar
 
 def fine_bases(geo_src, geo_tgt, radius: float, config: MatchConfig) -> tuple[Bases, Bases]:
     """The fine level's bases: each shape sampled on its own at ``tracked.fine_factor`` times the coarse ``radius``
-    (seeds `Seeds.fine_source` and `Seeds.fine_target`)."""
-    opts, seeds = config.tracked, config.seeds
-    r1 = radius * opts.fine_factor
-    return (sample_bases(geo_src, r1, rule=config.sampling, seed=seeds.fine_source, min_bases=opts.min_fine_bases),
-            sample_bases(geo_tgt, r1, rule=config.sampling, seed=seeds.fine_target, min_bases=opts.min_fine_bases))
+    (`isojax.geometry.sampling.sample_fine`)."""
+    return sample_fine(geo_src, radius, config, "fine_source"), sample_fine(geo_tgt, radius, config, "fine_target")
 
 
 @jax.jit
