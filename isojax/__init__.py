@@ -50,6 +50,7 @@ _EXPORTS = {
     "MeshError": "errors",
     "ConfigError": "errors",
     "GroundTruthError": "errors",
+    "IsojaxWarning": "errors",
     # the differentiable branch: soft D_iso on couplings and its annealed solver
     "soft_d_iso": "soft.solver",
     "soft_match": "soft.solver",
@@ -80,6 +81,7 @@ if TYPE_CHECKING:  # what type checkers and IDEs see
     from .errors import ConfigError as ConfigError
     from .errors import GroundTruthError as GroundTruthError
     from .errors import IsojaxError as IsojaxError
+    from .errors import IsojaxWarning as IsojaxWarning
     from .errors import MeshError as MeshError
     from .eval.datasets import open_dataset as open_dataset
     from .eval.evaluation import run_evaluation as run_evaluation

@@ -378,8 +378,13 @@ class MatchConfig:
       max_sweeps: cap on greedy sweeps (rounds in batched mode). The paper never needed more than 7.
       tol: a move is accepted only if it lowers v_iso by more than this (normalised distance units).
       sign_chunk: sign patterns scored at once; bounds the memory of the sign-flip search (chunk x n x m floats).
-      largest_component: keep the largest connected component of a mesh instead of rejecting it.
-      allow_nonmanifold: proceed (with a warning) on meshes with non-manifold edges.
+      strict: refuse a mesh with any defect (non-manifold edges or vertices, unreferenced or duplicate vertices,
+        degenerate faces, inconsistent winding, several components) instead of repairing it with a warning
+        (`isojax.load_mesh`); isojax's behaviour before 0.3.
+      largest_component: with ``strict``, keep the largest connected component instead of refusing the mesh (the
+        default repair does so anyway).
+      allow_nonmanifold: with ``strict``, proceed (with a warning) on meshes with non-manifold edges (the default
+        repair drops the faces that make them so).
     """
 
     method: Method = "tracked"
@@ -404,6 +409,7 @@ class MatchConfig:
     max_sweeps: int = 20
     tol: float = 1e-7
     sign_chunk: int = 8
+    strict: bool = False
     largest_component: bool = False
     allow_nonmanifold: bool = False
 
@@ -427,6 +433,12 @@ class MatchConfig:
         elif self.tracked != TrackedOptions():
             raise ConfigError("tracked=TrackedOptions(...): options of the tracked method, which MatchConfig.paper() "
                               "does not run; leave them out, or drop method='paper'")
+
+    def load_options(self) -> dict:
+        """The keyword arguments of `isojax.load_mesh` this config asks for (``strict``, ``largest_component``,
+        ``allow_nonmanifold``)."""
+        return dict(strict=self.strict, largest_component=self.largest_component,
+                    allow_nonmanifold=self.allow_nonmanifold)
 
     def replace(self, **changes) -> MatchConfig:
         """A copy with some fields changed (validated again)."""
@@ -505,6 +517,7 @@ _RULES = {
                        "needed more than 7)"),
     "tol": _real(0.0, why="the least v_iso gain a greedy move needs (default 1e-7)"),
     "sign_chunk": _int(1, why="how many sign patterns are scored at once (default 8)"),
+    "strict": _flag,
     "largest_component": _flag,
     "allow_nonmanifold": _flag,
 }

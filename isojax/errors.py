@@ -15,6 +15,7 @@ __all__ = [
     "ConfigError",
     "GroundTruthError",
     "OutputError",
+    "IsojaxWarning",
 ]
 
 
@@ -48,3 +49,8 @@ class GroundTruthError(IsojaxError):
 
 class OutputError(IsojaxError):
     """An output path that must not or cannot be written: an input, a directory, a special file, a missing folder."""
+
+
+class IsojaxWarning(UserWarning):
+    """Something isojax repaired or worked around in an input: ``"{input}: {what was found}; {what isojax did}"``
+    (the CLI prints each as one line ``isojax: warning: ...``)."""

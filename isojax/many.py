@@ -23,7 +23,7 @@ from .geometry.geocache import GeodesicCache
 from .geometry.geodesics import _check_workers
 from .geometry.shapes import ShapeBook
 from .paper.engine import DEFAULT_BATCH, run_pairs
-from .pipeline import METHODS
+from .pipeline import METHODS, with_repairs
 from .result import MatchResult
 
 __all__ = ["match_many", "iter_match_many", "DEFAULT_BATCH"]
@@ -103,6 +103,8 @@ def iter_match_many(pairs, config: MatchConfig = MatchConfig(), *, ground_truth=
             yield i, e
         shapes = {i: (g_s, g_t) for i, g_s, g_t, _, _ in ready}
         for i, res, timings in _results(ready, config, devices, int(batch_size), batching):
+            if not isinstance(res, IsojaxError):
+                res = with_repairs(res, *shapes[i])
             if not isinstance(res, IsojaxError) and truths[i] is not None:
                 timer = StageTimer()
                 try:

@@ -22,7 +22,7 @@ from .paper import method as paper
 from .result import MatchResult
 from .tracked import method as tracked
 
-__all__ = ["match", "prepare", "METHODS"]
+__all__ = ["match", "prepare", "with_repairs", "METHODS"]
 
 #: ``config.method`` -> ``run(geo_src, geo_tgt, b_src, b_tgt, config, timer) -> MatchResult``.
 METHODS = {"tracked": tracked.run, "paper": paper.run}
@@ -53,11 +53,18 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
     with timer("sampling"):  # Sec. 3
         b_src, b_tgt = sample_pair(geo_src, geo_tgt, config) if bases is None else \
             given_bases(geo_src, geo_tgt, bases, config)
-    result = METHODS[config.method](geo_src, geo_tgt, b_src, b_tgt, config, timer)
+    result = with_repairs(METHODS[config.method](geo_src, geo_tgt, b_src, b_tgt, config, timer), geo_src, geo_tgt)
     if ground_truth is not None:
         with timer("ground_truth"):
             result = score_result(result, geo_src, geo_tgt, ground_truth)
     return dataclasses.replace(result, timings=timer.totals())
+
+
+def with_repairs(result: MatchResult, geo_src, geo_tgt) -> MatchResult:
+    """``result`` with `MatchResult.repairs`: what the loader repaired in each shape (`isojax.load_mesh`)."""
+    repairs = [dict(mesh=role, file=geo.mesh.name, **r.to_dict())
+               for role, geo in (("source", geo_src), ("target", geo_tgt)) for r in geo.mesh.repairs]
+    return dataclasses.replace(result, repairs=repairs)
 
 
 def prepare(source, target, config: MatchConfig = MatchConfig(), *, workers: int | None = None):
@@ -65,7 +72,7 @@ def prepare(source, target, config: MatchConfig = MatchConfig(), *, workers: int
 
     Args:
       source, target: anything `match` takes.
-      config: its ``largest_component`` and ``allow_nonmanifold`` apply to the loading.
+      config: its `MatchConfig.load_options` (``strict``, ...) apply to the loading.
       workers: Dijkstra worker processes for each new `MeshGeodesics` (see there; default none).
 
     Returns:
@@ -76,7 +83,7 @@ def prepare(source, target, config: MatchConfig = MatchConfig(), *, workers: int
     def geodesics(x):
         if isinstance(x, MeshGeodesics):
             return x
-        mesh = load_mesh(x, largest_component=config.largest_component, allow_nonmanifold=config.allow_nonmanifold)
+        mesh = load_mesh(x, **config.load_options())
         return MeshGeodesics(mesh, workers=workers)
 
     return geodesics(source), geodesics(target)

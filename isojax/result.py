@@ -33,7 +33,7 @@ DISTANCE_KEYS = frozenset({"d_iso", "v_iso_max", "d_iso_trace", "d_ground", "v_g
 
 _UNITS = "distances in units of the patch radius r; r is a fraction of the shape's maximum geodesic distance"
 #: Keys whose dicts hold no distances (options and seconds), left alone by the unit conversion.
-_NOT_SCALED = ("config", "timings")
+_NOT_SCALED = ("config", "timings", "repairs")
 
 
 def _is_distance(key: str) -> bool:
@@ -214,13 +214,17 @@ class MatchResult:
       orientation: fraction of neighboring source-base triples whose orientation the map keeps (near 0: a
         whole-body left/right mirror flip).
       dense_map: ``[nv_src]`` target vertex of every source vertex, both in the input files' vertex order (-1 for a
-        vertex dropped with ``largest_component``); None for the paper's method, which maps bases only.
+        vertex the loader left out: unreferenced, or on a smaller component); None for the paper's method, which
+        maps bases only.
       ground_truth: None, or the scores of the map against ground truth (`isojax.eval.scoring.score_result`).
       timings: seconds per stage (``compile``: JIT compilation, counted apart from the stages).
       config: the `MatchConfig` used: matching again with it gives the same map.
       D_src, D_tgt: ``[n, n]``, ``[m, m]`` distances between the bases of each shape (float64); None when read back.
       paper: `PaperDetails` for the paper's method, else None.
       tracked: `TrackedDetails` for the tracked method, else None.
+      repairs: what the loader repaired in each input (`isojax.load_mesh`): one dict per repair with ``mesh``
+        (``"source"`` or ``"target"``), ``file``, ``kind``, ``count``, ``found`` and ``action``, the same as the
+        warnings; an empty list when both inputs were clean, None for a report written before 0.3.
       labels: what the report names the inputs by (``source``, ``target``, the demo's ``description``), or None.
       report: the report this result was read from (`load_result`), else None: `to_dict` writes an unchanged
         distance as it was read, so a report read back and written again is the same file.
@@ -241,6 +245,7 @@ class MatchResult:
     D_tgt: np.ndarray | None = dataclasses.field(default=None, repr=False)
     paper: PaperDetails | None = None
     tracked: TrackedDetails | None = None
+    repairs: list | None = None
     labels: dict | None = None
     report: dict | None = dataclasses.field(default=None, repr=False)
 
@@ -281,6 +286,7 @@ class MatchResult:
             "v_iso_max": self.v_iso_max,
             "orientation": self.orientation,
             **({"dense_map": self.dense_map} if dense and self.dense_map is not None else {}),
+            **({"repairs": [dict(r) for r in self.repairs]} if self.repairs is not None else {}),
             **details,
             **(self.ground_truth or {}),
             "config": self.config.to_dict(),
@@ -304,6 +310,7 @@ class MatchResult:
             ground_truth=truth or None, timings=d["timings"], config=MatchConfig.from_dict(d["config"]),
             paper=PaperDetails.from_dict(d["paper"]) if "paper" in d else None,
             tracked=TrackedDetails.from_dict(d["tracked"]) if "tracked" in d else None,
+            repairs=None if d.get("repairs") is None else [dict(r) for r in d["repairs"]],
             labels={k: d[k] for k in _LABEL_KEYS if k in d} or None, report=report)
 
 
@@ -314,7 +321,7 @@ _REPORT_KEYS = frozenset({
 #: Keys of a report that name its inputs rather than describe the result (`MatchResult.labels`).
 _LABEL_KEYS = ("source", "target", "description")
 #: Keys a report may have besides the ground truth's scores.
-_OPTIONAL_KEYS = frozenset({"dense_map", "paper", "tracked", *_LABEL_KEYS})
+_OPTIONAL_KEYS = frozenset({"dense_map", "repairs", "paper", "tracked", *_LABEL_KEYS})
 
 
 def _nan(x) -> float:

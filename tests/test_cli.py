@@ -290,10 +290,17 @@ def test_largest_component(pair, files, tmp_path, capsys):
     (tmp_path / "map.txt").write_text("".join(f"{i} {i}\n" for i in range(0, len(Vs), 5)))
     out_path = tmp_path / "out.json"
     args = ("match", two, files["tgt.off"], "-o", out_path, "--radius", RADIUS, "--ground-truth", tmp_path / "map.txt")
-    expect_error(capsys, args, [tmp_path, files["tgt.off"].parent], "2 connected components", "--largest-component")
-    d = assert_ok(run(capsys, *args, "--largest-component")[0], out_path)
+    expect_error(capsys, (*args, "--strict"), [tmp_path, files["tgt.off"].parent], "2 connected components",
+                 "--largest-component")
+    d = assert_ok(run(capsys, *args, "--strict", "--largest-component")[0], out_path)
     check_result(d)
     assert max(d["base_idx_src"]) < len(Vs)
+    # By default the largest component is matched with one warning, the other's vertices get no image.
+    code, _, err = run(capsys, *args, "--dense")
+    d = assert_ok(code, out_path)
+    assert err.count("isojax: warning:") == 1 and "2 connected components" in err and "matched the largest" in err
+    assert len(d["dense_map"]) == len(Vs) + len(blob.vertices) and set(d["dense_map"][len(Vs):]) == {-1}
+    assert [r["kind"] for r in d["repairs"]] == ["components"] and d["repairs"][0]["mesh"] == "source"
 
 
 def test_allow_nonmanifold(pair, files, tmp_path, capsys):
@@ -306,10 +313,17 @@ def test_allow_nonmanifold(pair, files, tmp_path, capsys):
     )
     out_path = tmp_path / "out.json"
     args = ("match", fin, files["tgt.off"], "-o", out_path, "--radius", RADIUS)
-    expect_error(capsys, args, [tmp_path, files["tgt.off"].parent], "non-manifold", "--allow-nonmanifold")
-    code, _, err = run(capsys, *args, "--allow-nonmanifold")
+    expect_error(capsys, (*args, "--strict"), [tmp_path, files["tgt.off"].parent], "non-manifold",
+                 "--allow-nonmanifold")
+    code, _, err = run(capsys, *args, "--strict", "--allow-nonmanifold")
     check_result_no_gt(assert_ok(code, out_path))
     assert err.startswith("isojax: warning:") and "non-manifold" in err and "Traceback" not in err
+    code, _, err = run(capsys, *args)  # by default: the fin's face dropped, one warning line
+    d = assert_ok(code, out_path)
+    assert err.splitlines() == [f"isojax: warning: {fin}: 1 non-manifold edges (shared by more than two faces), e.g. "
+                                f"({min(a, b)}, {max(a, b)}); dropped 1 faces so that each edge has at most two (the 1 "
+                                "vertices only they used get no image)"]
+    assert [r["kind"] for r in d["repairs"]] == ["nonmanifold_edges"]
 
 
 @pytest.mark.slow
@@ -410,7 +424,7 @@ BAD = {
     "faces out of range off": ("match {t}/range.off {tgt}", "face indices out of range"),
     "off announces more faces": ("match {t}/short.off {tgt}", "truncated"),
     "off face of two corners": ("match {t}/twogon.off {tgt}", "a face with 2 corner(s)"),
-    "stl duplicate vertices": ("match {t}/soup.stl {tgt}", "soup.stl"),
+    "stl duplicate vertices, strict": ("match {t}/soup.stl {tgt} --strict", "soup.stl", "duplicate vertices"),
     "unknown extension": ("match {t}/bad_map.txt {tgt}", "bad_map.txt"),
     # options
     "radius gives one base": ("match {src} {tgt} --radius 0.95", "--radius"),

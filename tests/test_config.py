@@ -42,6 +42,7 @@ BAD = {
     "sign_chunk": [0, 8.0],
     "largest_component": ["no", "yes", 1, 0, None],
     "allow_nonmanifold": ["False", 1],
+    "strict": ["yes", 0, None],
     "soft": ["on", True, None, "Refine"],
 }
 

@@ -17,7 +17,7 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from isojax.errors import ComponentError, IsojaxError, MeshError, MeshFileError, NonManifoldError
+from isojax.errors import ComponentError, IsojaxError, IsojaxWarning, MeshError, MeshFileError, NonManifoldError
 from isojax.geometry.mesh import Mesh, edge_graph, load_mesh
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -107,16 +107,20 @@ def test_trimesh_export_round_trip(tmp_path, ext):
     assert mesh.n_input_vertices == len(m.vertices)
 
 
-def test_stl_has_no_shared_vertices_so_duplicate_error(tmp_path):
+def test_stl_has_no_shared_vertices_so_duplicates_are_welded(tmp_path):
     # trimesh's STL reader keeps 3 vertices per face even with process=False, so every corner is a duplicate.
     m = ico(1)
     path = tmp_path / "sphere.stl"
     m.export(path)
     assert len(trimesh.load(path, process=False).vertices) == 3 * len(m.faces)
     with pytest.raises(MeshError, match="duplicate vertices") as err:
-        load_mesh(path)
+        load_mesh(path, strict=True)
     n_dup = 3 * len(m.faces) - len(m.vertices)
     check_message(err, os.fspath(path), f"{n_dup} duplicate vertices", "STL", "merge_vertices")
+    with pytest.warns(IsojaxWarning, match=f"{n_dup} duplicate vertices .*welded"):
+        mesh = load_mesh(path)
+    assert mesh.n_vertices == len(m.vertices) and mesh.n_input_vertices == 3 * len(m.faces)
+    assert len(mesh.boundary_edges) == 0 and np.isclose(mesh.area, m.area)
 
 
 @pytest.mark.parametrize("writer", [write_obj, write_off], ids=["obj", "off"])
@@ -135,9 +139,9 @@ def test_obj_unreferenced_vertex_is_not_silently_dropped(tmp_path):
     F = np.where(F >= 1, F + 1, F)
     path = write_obj(tmp_path / "unref.obj", V, F)
     with pytest.raises(MeshError, match="unreferenced") as err:
-        load_mesh(path)
+        load_mesh(path, strict=True)
     check_message(err, os.fspath(path), "1 unreferenced vertices", "vertices 1", "largest_component=True")
-    mesh = load_mesh(path, largest_component=True)
+    mesh = load_mesh(path, strict=True, largest_component=True)
     np.testing.assert_array_equal(mesh.vertex_index, [0, 2, 3, 4])
     assert mesh.n_input_vertices == 5
     np.testing.assert_array_equal(mesh.vertices, V[mesh.vertex_index])
@@ -173,9 +177,10 @@ def test_scene_of_meshes_is_concatenated(tmp_path):
     path = tmp_path / "scene.glb"
     scene.export(path)
     with pytest.raises(ComponentError):
-        load_mesh(path)
-    mesh = load_mesh(path, largest_component=True)
-    np.testing.assert_allclose(mesh.vertices, strip()[0])
+        load_mesh(path, strict=True)
+    mesh = load_mesh(path, strict=True, largest_component=True)
+    big = strip() if load_mesh(strip()).area > load_mesh(tetra()).area else tetra()
+    np.testing.assert_allclose(mesh.vertices, big[0])
 
 
 def test_arrays_are_read_only_float64_int64():
@@ -432,18 +437,18 @@ def test_fuzz_mesh_loader(data, ext):
     ("fname", "content"),
     [("points.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\n"), ("points.off", "OFF\n3 0 0\n0 0 0\n1 0 0\n0 1 0\n")],
 )
-def test_point_cloud_file(tmp_path, fname, content):
+def test_point_cloud_file_of_too_few_points(tmp_path, fname, content):
     path = tmp_path / fname
     path.write_text(content)
     with pytest.raises(MeshError) as err:
         load_mesh(path)
-    check_message(err, os.fspath(path), "point cloud", "reconstruct a surface")
+    check_message(err, os.fspath(path), "a point cloud of 3 distinct points", "at least 8")
 
 
 @pytest.mark.parametrize(
     ("V", "F", "fragments"),
     [
-        (tetra()[0], np.zeros((0, 3), dtype=int), ["point cloud", "triangle mesh"]),
+        (tetra()[0], np.zeros((0, 3), dtype=int), ["point cloud of 4 distinct points", "at least 8"]),
         (tetra()[0], None, ["point cloud"]),
         (tetra()[0], np.array([[0, 1, 2, 3]]), ["shape (1, 4)", "triangulate_quads"]),
         (tetra()[0], np.array([0, 1, 2]), ["shape (3,)", "[m, 3]"]),
@@ -495,14 +500,14 @@ def test_degenerate_faces(tmp_path):
     V, F = tetra()
     F_rep = np.concatenate([F, [[0, 1, 1]]])
     with pytest.raises(MeshError) as err:
-        load_mesh((V, F_rep))
+        load_mesh((V, F_rep), strict=True)
     check_message(err, "<array>", "1 degenerate faces", "faces 4", "nondegenerate_faces")
     # Zero area: a face over three collinear vertices (4 lies on the edge 0-1).
     V_col = np.concatenate([V, [[0.5, 0.0, 0.0]]])
     F_col = np.concatenate([F, [[0, 1, 4], [1, 0, 4]]])
     path = write_obj(tmp_path / "collinear.obj", V_col, F_col)
     with pytest.raises(MeshError) as err:
-        load_mesh(path)
+        load_mesh(path, strict=True)
     check_message(err, os.fspath(path), "2 degenerate faces", "faces 4, 5")
 
 
@@ -513,12 +518,12 @@ def test_duplicate_vertices(tmp_path):
     F[3] = [1, 2, 3]
     F[1] = [4, 1, 3]  # one face uses the copy, so nothing is unreferenced
     with pytest.raises(MeshError) as err:
-        load_mesh((V, F))
+        load_mesh((V, F), strict=True)
     msg = check_message(err, "<array>", "1 duplicate vertices", "(0, 4)", "merge_vertices", "changes vertex indices")
     assert "STL" not in msg
     path = write_off(tmp_path / "dup.off", V, F)
     with pytest.raises(MeshError) as err:
-        load_mesh(path, largest_component=True)  # duplicates are checked before components are chosen
+        load_mesh(path, strict=True, largest_component=True)  # duplicates are checked before components are chosen
     check_message(err, os.fspath(path), "duplicate vertices")
 
 
@@ -539,16 +544,16 @@ def test_negative_zero_counts_as_duplicate():
     V = np.concatenate([V, [[-0.0, 0.0, 0.0]]])
     F = np.concatenate([F, [[4, 1, 2]]])
     with pytest.raises(MeshError, match="duplicate"):
-        load_mesh((V, F))
+        load_mesh((V, F), strict=True)
 
 
 def test_unreferenced_vertices():
     V, F = tetra()
     V = np.concatenate([V, [[3.0, 3.0, 3.0], [4.0, 4.0, 4.0]]])
     with pytest.raises(MeshError) as err:
-        load_mesh((V, F), name="tgt.ply")
+        load_mesh((V, F), name="tgt.ply", strict=True)
     check_message(err, "tgt.ply", "2 unreferenced vertices", "vertices 4, 5", "--largest-component")
-    mesh = load_mesh((V, F), largest_component=True)
+    mesh = load_mesh((V, F), strict=True, largest_component=True)
     np.testing.assert_array_equal(mesh.vertex_index, np.arange(4))
     assert mesh.n_vertices == 4 and mesh.n_input_vertices == 6
 
@@ -559,11 +564,11 @@ def test_components_error(tmp_path):
     b.apply_translation([3.0, 0.0, 0.0])
     both = trimesh.util.concatenate([a, b])
     with pytest.raises(ComponentError) as err:
-        load_mesh(both)
+        load_mesh(both, strict=True)
     check_message(err, "<trimesh>", "2 connected components", "one connected surface", "largest_component=True")
     path = write_off(tmp_path / "target.off", both.vertices, both.faces)
     with pytest.raises(ComponentError) as err:
-        load_mesh(path)
+        load_mesh(path, strict=True)
     check_message(err, os.fspath(path), "2 connected components", "--largest-component")
 
 
@@ -594,13 +599,14 @@ def test_largest_component_with_interleaved_vertices():
 
 
 def test_largest_component_ties():
-    # Equal face counts: most vertices wins (the strip), whichever comes first.
+    # The larger area wins (here the tetrahedron), whichever comes first.
+    assert load_mesh(tetra()).area > load_mesh(strip()).area
     for parts in [(tetra(), strip()), (strip(), tetra())]:
         V, F = stack(*parts)
         mesh = load_mesh((V, F), largest_component=True)
-        assert mesh.n_vertices == 6
-        np.testing.assert_array_equal(mesh.vertices, strip()[0])
-    # Equal faces and vertices: the component with the lowest vertex index wins.
+        assert mesh.n_vertices == 4
+        np.testing.assert_array_equal(mesh.vertices, tetra()[0])
+    # Equal areas, faces and vertices: the component with the lowest vertex index wins.
     V2 = tetra()[0] + [5.0, 0.0, 0.0]
     V, F = stack((V2, tetra()[1]), tetra())
     mesh = load_mesh((V, F), largest_component=True)
@@ -611,10 +617,10 @@ def test_largest_component_ties():
 def test_nonmanifold_edges():
     V, F = fin()
     with pytest.raises(NonManifoldError) as err:
-        load_mesh((V, F), name="fin.obj")
+        load_mesh((V, F), name="fin.obj", strict=True)
     check_message(err, "fin.obj", "1 non-manifold edges", "(0, 1)", "allow_nonmanifold=True")
     with pytest.warns(UserWarning, match=r"fin\.obj: 1 non-manifold edges .*\(0, 1\).*allow_nonmanifold=True"):
-        mesh = load_mesh((V, F), name="fin.obj", allow_nonmanifold=True)
+        mesh = load_mesh((V, F), name="fin.obj", strict=True, allow_nonmanifold=True)
     assert mesh.n_faces == 3
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -626,7 +632,7 @@ def test_nonmanifold_edges_are_named_in_input_indices():
     triangle = (np.array([[5.0, 0, 0], [6, 0, 0], [5, 1, 0]]), np.array([[0, 1, 2]]))
     V, F = stack(triangle, fin())
     with pytest.raises(NonManifoldError) as err:
-        load_mesh((V, F), largest_component=True)
+        load_mesh((V, F), strict=True, largest_component=True)
     check_message(err, "<array>", "1 non-manifold edges", "(3, 4)")
 
 
@@ -680,7 +686,7 @@ def test_angle_defects_match_trimesh_and_gauss_bonnet():
     np.testing.assert_array_equal(mesh.edges, m.edges_unique[np.lexsort(m.edges_unique.T[::-1])])
     np.testing.assert_allclose(mesh.area, m.area)
     # Boundary vertices of an open mesh get 2*pi - sum too, as in trimesh.
-    m_open = trimesh.Trimesh(m.vertices, m.faces[5:], process=False)
+    m_open = trimesh.Trimesh(m.vertices, m.faces[1:], process=False)
     np.testing.assert_allclose(load_mesh(m_open).angle_defects, m_open.vertex_defects, atol=1e-12)
 
 

@@ -109,13 +109,23 @@ def _add_config_flags(p: argparse.ArgumentParser, fields: tuple[str, ...]) -> No
         if field in fields:
             p.add_argument(f"--{field.replace('_', '-')}", dest=field, choices=_CHOICES[field], default=S,
                            help=f"{text} {_default(field)}")
+    if "strict" in fields:
+        p.add_argument(
+            "--strict",
+            dest="strict",
+            action="store_true",
+            default=S,
+            help="refuse a mesh with any defect (non-manifold edges or vertices, unreferenced or duplicate vertices, "
+                 "degenerate faces, inconsistent winding, several components) instead of repairing it with a warning",
+        )
     if "largest_component" in fields:
         p.add_argument(
             "--largest-component",
             dest="largest_component",
             action="store_true",
             default=S,
-            help="keep the largest connected component of a mesh instead of rejecting the mesh",
+            help="with --strict: keep the largest connected component instead of refusing the mesh (the default "
+                 "repair does so anyway)",
         )
     if "allow_nonmanifold" in fields:
         p.add_argument(
@@ -123,7 +133,8 @@ def _add_config_flags(p: argparse.ArgumentParser, fields: tuple[str, ...]) -> No
             dest="allow_nonmanifold",
             action="store_true",
             default=S,
-            help="proceed (with a warning) on meshes with edges shared by more than two faces",
+            help="with --strict: proceed (with a warning) on meshes with edges shared by more than two faces (the "
+                 "default repair drops the faces that make them so)",
         )
 
 

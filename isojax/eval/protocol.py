@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 
 from ..errors import IsojaxError
 from ..geometry.geodesics import MeshGeodesics
-from ..geometry.mesh import Mesh, inverse_permutation, load_mesh
+from ..geometry.mesh import Mesh, inverse_permutation, load_mesh, read_arrays
 from .groundtruth import VertexMap
 
 __all__ = ["PROTOCOLS", "shuffle_and_move", "ShuffledTarget", "ShapeCache"]
@@ -50,6 +50,9 @@ class ShuffledTarget:
 def shuffle_and_move(target, *, seed: int = 0, shuffle: bool = True, move: bool = True) -> ShuffledTarget:
     """Relabel a mesh's vertices by a seeded random permutation and apply a seeded random rigid motion.
 
+    The input is shuffled as it was read, before `load_mesh`'s repairs (a defective file stays defective, a point
+    cloud a point cloud), and then loaded: the order runs over the file's vertices.
+
     Args:
       target: anything `load_mesh` accepts.
       seed: seed of the permutation and the motion.
@@ -58,16 +61,18 @@ def shuffle_and_move(target, *, seed: int = 0, shuffle: bool = True, move: bool 
     Returns:
       `ShuffledTarget`; faces are re-indexed, so the surface is unchanged.
     """
-    mesh = load_mesh(target)
+    name, V, F = read_arrays(target)
+    V = np.asarray(V, dtype=np.float64)
     rng = np.random.default_rng(seed)
-    nv = mesh.n_vertices
+    nv = len(V)
     order = rng.permutation(nv) if shuffle else np.arange(nv)
     inv = inverse_permutation(order)
     R = Rotation.random(random_state=rng).as_matrix() if move else np.eye(3)
-    t = rng.normal(size=3) * float(np.ptp(mesh.vertices, axis=0).max()) if move else np.zeros(3)
-    V = mesh.vertices[order] @ R.T + t
-    F = inv[mesh.faces]
-    return ShuffledTarget(load_mesh((V, F), name=mesh.name), order, R, t)
+    t = rng.normal(size=3) * float(np.ptp(V, axis=0).max()) if move else np.zeros(3)
+    V = V[order] @ R.T + t
+    points = F is None or np.asarray(F).size == 0
+    mesh = load_mesh(V if points else (V, inv[np.asarray(F, dtype=np.int64)]), name=name)
+    return ShuffledTarget(mesh, order, R, t)
 
 
 class ShapeCache:

@@ -90,9 +90,7 @@ def records(pair: Pair, geo_src, geo_tgt, moved, results: dict, config: MatchCon
                       base_idx_src=base_idx_src, base_idx_tgt=base_idx_tgt,
                       tgt_rows=geo_tgt.normalized_rows(base_idx_tgt))
         if "dense" in pr.info:  # a dense method: scored at its own images (not snapped) and densely, as isojax's
-            dense = np.full(geo_src.mesh.n_input_vertices, -1, dtype=np.int64)
-            dense[geo_src.mesh.to_file_index(np.arange(geo_src.n_vertices))] = \
-                geo_tgt.mesh.to_file_index(pr.info["dense"])
+            dense = geo_src.mesh.to_file_order(geo_tgt.mesh.to_file_index(pr.info["dense"]))
             rows.append(_vertex_row(base, ctx, geo_src, geo_tgt, base_idx_src, pr.info["images"], gt, gt_sym, dense,
                                     method=name,
                                     seconds=pr.seconds))

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .._files import atomic_write
+from .pointcloud import N_NEIGHBORS
 from .sampling import Bases
 
 __all__ = ["FORMAT", "CacheWarning", "mesh_key", "ShapeState", "GeodesicCache"]
@@ -33,10 +34,12 @@ class CacheWarning(UserWarning):
 
 def mesh_key(mesh) -> str:
     """32 hex digits of SHA-256 over the layout version, the shapes and the bytes of a `Mesh`'s vertices and faces
-    (float64, int64, little-endian): the same surface in the same vertex order gives the same key on any machine."""
+    (float64, int64, little-endian): the same surface in the same vertex order gives the same key on any machine. A
+    point cloud's key also names how its graph is built (`isojax.geometry.pointcloud.N_NEIGHBORS`)."""
     V = np.ascontiguousarray(mesh.vertices, dtype="<f8")
     F = np.ascontiguousarray(mesh.faces, dtype="<i8")
-    h = hashlib.sha256(f"isojax-geodesics/{FORMAT}/{V.shape}/{F.shape}/".encode())
+    graph = f"cloud{N_NEIGHBORS}/" if mesh.n_faces == 0 else ""
+    h = hashlib.sha256(f"isojax-geodesics/{FORMAT}/{V.shape}/{F.shape}/{graph}".encode())
     h.update(V.tobytes())
     h.update(F.tobytes())
     return h.hexdigest()[:32]

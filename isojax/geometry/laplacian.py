@@ -18,7 +18,7 @@ import scipy.sparse.linalg as sla
 
 from ..errors import IsojaxError
 
-__all__ = ["Spectrum", "cotangent_laplacian", "spectrum", "wks_energies", "wks", "mean_curvature"]
+__all__ = ["Spectrum", "cotangent_laplacian", "stiffness_and_mass", "spectrum", "wks_energies", "wks", "mean_curvature"]
 
 
 class Spectrum(NamedTuple):
@@ -50,6 +50,15 @@ def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
     return (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsr()
 
 
+def stiffness_and_mass(mesh) -> tuple[sp.csr_matrix, np.ndarray]:
+    """``(L [nv, nv], mass [nv])``: the stiffness matrix and lumped areas of a `Mesh` in its own units: the cotangent
+    Laplacian and barycentric areas of a triangle mesh, robust-laplacian's point-cloud Laplacian and point areas of a
+    point cloud (`isojax.geometry.pointcloud`)."""
+    if mesh.is_point_cloud:
+        return mesh.cloud.L, mesh.cloud.mass
+    return cotangent_laplacian(mesh.vertices, mesh.faces), np.asarray(mesh.vertex_areas)
+
+
 _SPECTRA: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Mesh -> {k: Spectrum}
 
 
@@ -64,8 +73,8 @@ def spectrum(mesh, k: int = 80) -> Spectrum:
         return memo[k]
     k = int(min(k, mesh.n_vertices - 2))
     s = 1.0 / np.sqrt(mesh.area)
-    L = cotangent_laplacian(mesh.vertices * s, mesh.faces)
-    mass = mesh.vertex_areas * s * s
+    L, mass = stiffness_and_mass(mesh)
+    mass = mass * s * s  # the stiffness matrix is scale free in 2D (cotangent weights)
     try:
         evals, evecs = sla.eigsh(L, k=k, M=sp.diags(mass), sigma=-1e-3, which="LM")
     except (RuntimeError, sla.ArpackError) as e:  # pragma: no cover - a degenerate mesh passes validation rarely
@@ -97,9 +106,10 @@ def wks(spec: Spectrum, energies: np.ndarray, sigma: float) -> np.ndarray:
 
 def mean_curvature(mesh) -> np.ndarray:
     """``[nv]`` signed mean curvature (positive where the surface is convex, outward normals), times the mesh's
-    sqrt(area) so it is scale free: H_i = (L x)_i . n_i / (2 A_i) with the cotangent Laplacian L."""
-    from .orientation import vertex_normals
+    sqrt(area) so it is scale free: H_i = (L x)_i . n_i / (2 A_i) with the stiffness matrix L and areas A of
+    `stiffness_and_mass` (a point cloud's: robust-laplacian's, with its PCA normals)."""
+    from .orientation import mesh_normals
 
-    V, F = mesh.vertices, mesh.faces
-    Hn = (cotangent_laplacian(V, F) @ V) / (2.0 * np.maximum(mesh.vertex_areas, 1e-300)[:, None])
-    return np.einsum("ij,ij->i", Hn, vertex_normals(V, F)) * np.sqrt(mesh.area)
+    L, A = stiffness_and_mass(mesh)
+    Hn = (L @ mesh.vertices) / (2.0 * np.maximum(A, 1e-300)[:, None])
+    return np.einsum("ij,ij->i", Hn, mesh_normals(mesh)) * np.sqrt(mesh.area)

@@ -1,7 +1,9 @@
-"""Stage 1: read a triangle mesh (a file, a ``trimesh.Trimesh`` or ``(V, F)`` arrays) and validate it.
+"""Stage 1: read a triangle mesh or a point cloud (a file, a ``trimesh.Trimesh``, ``(V, F)`` arrays or ``[n, 3]``
+points), repair what real meshes carry (`isojax.geometry.repair`) and refuse only what cannot be matched.
 
-Hands a validated, read-only `Mesh` (one connected surface, input vertex order kept) to the geodesics stage, together
-with `edge_graph`, the sparse edge-length graph that Dijkstra runs on.
+Hands a read-only `Mesh` (one connected surface or cloud, input vertex order kept) to the geodesics stage, together
+with `edge_graph`, the sparse edge-length graph that Dijkstra runs on (a point cloud's: its local triangulations'
+edges, `isojax.geometry.pointcloud`).
 """
 
 from __future__ import annotations
@@ -18,20 +20,19 @@ import scipy.sparse
 import scipy.sparse.csgraph
 import trimesh
 
-from ..errors import ComponentError, MeshError, MeshFileError, NonManifoldError
+from ..errors import IsojaxWarning, MeshError, MeshFileError
+from .repair import Repair, examples, face_areas, repair_surface, unique_edges
 
-__all__ = ["Mesh", "load_mesh", "edge_graph", "inverse_permutation"]
+__all__ = ["Mesh", "load_mesh", "read_arrays", "edge_graph", "inverse_permutation"]
 
-# A face counts as zero-area when its area is at most this fraction of the squared bounding-box diagonal.
-_ZERO_AREA_RTOL = 1e-16
-# How many offending items an error message lists.
-_N_EXAMPLES = 5
 _HINT_CONVERT = "check that it is a valid OFF, PLY, OBJ or STL triangle mesh (e.g. open it in MeshLab and re-export it)"
 _HINT_OFF = "fix the file or re-export it (e.g. open it in MeshLab and save it as OFF)"
 # Coordinates are refused beyond these: areas take fourth powers of coordinate differences, which overflow (or
 # underflow) float64 near 1e77 (1e-77), and every check and distance would silently turn to inf or 0.
 _MAX_COORDINATE = 1e50
 _MIN_EXTENT = 1e-50
+# The fewest distinct points of a point cloud (its local triangulations need neighbours).
+_MIN_POINTS = 8
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -41,20 +42,25 @@ def _readonly(a: np.ndarray) -> np.ndarray:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Mesh:
-    """A validated triangle mesh: one connected surface, no degenerate faces, duplicate or unreferenced vertices.
+    """A matchable shape: one connected triangle surface (manifold, consistently wound, no degenerate faces), or one
+    connected point cloud (``faces`` empty).
 
-    Build it with `load_mesh`, which runs the checks; the constructor itself checks nothing. Arrays are read-only, so
-    a `Mesh` can be shared between pairs and caches. Equality and hashing are by identity (``eq=False``), which makes a
-    `Mesh` usable as a cache key for per-mesh state such as geodesic rows.
+    Build it with `load_mesh`, which runs the checks and repairs; the constructor itself checks nothing. Arrays are
+    read-only, so a `Mesh` can be shared between pairs and caches. Equality and hashing are by identity
+    (``eq=False``), which makes a `Mesh` usable as a cache key for per-mesh state such as geodesic rows.
 
     Attributes:
-      vertices: ``[nv, 3]`` float64 vertex positions, C-contiguous, in the input's order (minus dropped vertices).
-      faces: ``[nf, 3]`` int64 vertex indices of each triangle (into ``vertices``).
-      name: what error messages call this mesh: the path as the caller gave it, ``"<array>"`` or ``"<trimesh>"``.
-      vertex_index: ``[nv]`` int64, the index of each kept vertex in the input's vertex order, ascending. It is
-        ``arange(nv)`` unless ``largest_component=True`` dropped vertices. `to_file_index` and `from_file_index`
-        convert between the two orders.
-      n_input_vertices: vertex count of the input before anything was dropped.
+      vertices: ``[nv, 3]`` float64 vertex positions, C-contiguous: the input's kept vertices in the input's order,
+        then the copies made by splitting non-manifold vertices (if any).
+      faces: ``[nf, 3]`` int64 vertex indices of each triangle (into ``vertices``); ``[0, 3]`` for a point cloud.
+      name: what messages call this mesh: the path as the caller gave it, ``"<array>"`` or ``"<trimesh>"``.
+      vertex_index: ``[nv]`` int64, the input vertex each vertex stands for: ``arange(nv)`` unless the loader left
+        vertices out or split some (then ascending, followed by the copies' originals).
+      n_input_vertices: vertex count of the input.
+      file_vertex: ``[n_input_vertices]`` int64, the vertex each input vertex is matched as, -1 for one left out (an
+        unreferenced vertex, a smaller component); a welded duplicate is matched as its twin. None: the inverse of
+        ``vertex_index``.
+      repairs: the `isojax.geometry.repair.Repair` records of what the loader repaired (each was warned about).
     """
 
     vertices: np.ndarray
@@ -62,6 +68,14 @@ class Mesh:
     name: str
     vertex_index: np.ndarray
     n_input_vertices: int
+    file_vertex: np.ndarray | None = None
+    repairs: tuple = ()
+
+    def __post_init__(self):
+        if self.file_vertex is None:
+            lookup = np.full(self.n_input_vertices, -1, dtype=np.int64)
+            lookup[self.vertex_index[::-1]] = np.arange(len(self.vertex_index))[::-1]
+            object.__setattr__(self, "file_vertex", _readonly(lookup))
 
     @property
     def n_vertices(self) -> int:
@@ -70,16 +84,35 @@ class Mesh:
 
     @property
     def n_faces(self) -> int:
-        """Number of triangles, ``nf``."""
+        """Number of triangles, ``nf`` (0 for a point cloud)."""
         return int(self.faces.shape[0])
+
+    @property
+    def is_point_cloud(self) -> bool:
+        """Whether this is a point cloud (vertices without faces)."""
+        return self.n_faces == 0
+
+    @functools.cached_property
+    def cloud(self):
+        """`isojax.geometry.pointcloud.PointCloudGeometry` of a point cloud (its graph, Laplacian, areas, normals)."""
+        if not self.is_point_cloud:
+            raise AttributeError(f"{self.name}: a triangle mesh, not a point cloud")
+        from .pointcloud import PointCloudGeometry
+
+        return PointCloudGeometry(self.vertices)
 
     @functools.cached_property
     def _edges_and_counts(self) -> tuple[np.ndarray, np.ndarray]:
-        return _unique_edges(self.faces, self.n_vertices)
+        if self.is_point_cloud:
+            e = self.cloud.edges
+            return _readonly(e), _readonly(np.full(len(e), 2, dtype=np.int64))
+        e, c = unique_edges(self.faces, self.n_vertices)
+        return _readonly(e), _readonly(c)
 
     @property
     def edges(self) -> np.ndarray:
-        """``[ne, 2]`` int64 unique undirected edges, ``i < j``, sorted lexicographically."""
+        """``[ne, 2]`` int64 unique undirected edges, ``i < j``, sorted lexicographically (a point cloud's: its
+        geodesic graph's)."""
         return self._edges_and_counts[0]
 
     @functools.cached_property
@@ -91,16 +124,19 @@ class Mesh:
     @functools.cached_property
     def face_areas(self) -> np.ndarray:
         """``[nf]`` float64 area of each triangle."""
-        return _readonly(_face_areas(self.vertices, self.faces))
+        return _readonly(face_areas(self.vertices, self.faces))
 
     @property
     def area(self) -> float:
-        """Total surface area."""
-        return float(self.face_areas.sum())
+        """Total surface area (a point cloud's: the sum of its point areas)."""
+        return float(self.vertex_areas.sum()) if self.is_point_cloud else float(self.face_areas.sum())
 
     @functools.cached_property
     def vertex_areas(self) -> np.ndarray:
-        """``[nv]`` float64 barycentric vertex areas: a third of the area of each incident face. Sums to `area`."""
+        """``[nv]`` float64 barycentric vertex areas: a third of the area of each incident face. Sums to `area`. A
+        point cloud's: robust-laplacian's lumped mass."""
+        if self.is_point_cloud:
+            return _readonly(self.cloud.mass.copy())
         w = np.repeat(self.face_areas / 3.0, 3)
         return _readonly(np.bincount(self.faces.ravel(), weights=w, minlength=self.n_vertices))
 
@@ -109,8 +145,11 @@ class Mesh:
         """``[nv]`` float64 angle defect ``2*pi - sum of incident face angles``, the discrete Gaussian curvature.
 
         Sums to ``2*pi*chi`` on a closed surface (Gauss-Bonnet). Boundary vertices get the same formula (not
-        ``pi - sum``), as trimesh's ``vertex_defects`` does.
+        ``pi - sum``), as trimesh's ``vertex_defects`` does. A point cloud's: Gaussian curvature from a local quadric
+        times the point's area.
         """
+        if self.is_point_cloud:
+            return _readonly(self.cloud.angle_defects.copy())
         V, F = self.vertices, self.faces
         v0, v1, v2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
         e01, e12, e20 = v1 - v0, v2 - v1, v0 - v2
@@ -130,18 +169,26 @@ class Mesh:
         """Indices into this mesh's vertices -> the same vertices' indices in the input file's order."""
         return self.vertex_index[np.asarray(idx, dtype=np.int64)]
 
+    def to_file_order(self, values, fill=-1) -> np.ndarray:
+        """``[n_input_vertices]``: a per-vertex array (``[nv, ...]``, this mesh's order) in the input file's order;
+        each input vertex takes the value of the vertex it is matched as, ``fill`` where it was left out."""
+        values = np.asarray(values)
+        out = np.full((self.n_input_vertices, *values.shape[1:]), fill, dtype=values.dtype)
+        ok = self.file_vertex >= 0
+        out[ok] = values[self.file_vertex[ok]]
+        return out
+
     def from_file_index(self, idx, *, what: str = "vertex", dropped: str = "raise") -> np.ndarray:
         """File-order vertex indices -> indices into this mesh's vertices.
 
         Args:
           idx: integer indices in the input file's vertex order.
           what: names the indices in an error message (e.g. "base vertex").
-          dropped: ``"raise"`` for an index of a vertex that ``largest_component=True`` dropped, or ``"-1"`` to
-            return -1 for it.
+          dropped: ``"raise"`` for an index of a vertex the loader left out, or ``"-1"`` to return -1 for it.
 
         Raises:
           MeshError: an index is not a whole number in ``[0, n_input_vertices)``, or (``dropped="raise"``) names a
-            dropped vertex.
+            vertex that was left out.
         """
         a = np.asarray(idx)
         if a.size and a.dtype.kind not in "iu":
@@ -151,16 +198,18 @@ class Mesh:
             bad = a.min() if a.min() < 0 else a.max()
             raise MeshError(f"{self.name}: {what} index {bad} is not a vertex of this mesh (0-based indices below "
                             f"{self.n_input_vertices}); check that the indices belong to this file")
-        lookup = np.full(self.n_input_vertices, -1, dtype=np.int64)
-        lookup[self.vertex_index] = np.arange(self.n_vertices)
-        out = lookup[a.astype(np.int64)]
+        out = self.file_vertex[a.astype(np.int64)]
         if dropped == "raise" and (out < 0).any():
             raise MeshError(f"{self.name}: {what} {int(a.ravel()[np.argmax(out.ravel() < 0)])} lies on a part of the "
-                            "mesh that largest_component=True dropped; choose vertices on the largest component")
+                            "mesh that the loader left out (an unreferenced vertex or a smaller component); choose "
+                            "vertices on the part that is matched")
         return out
 
-    def to_trimesh(self) -> trimesh.Trimesh:
-        """A ``trimesh.Trimesh`` of copies of the arrays, built with ``process=False`` so the vertex order is kept."""
+    def to_trimesh(self) -> trimesh.Trimesh | trimesh.PointCloud:
+        """A ``trimesh.Trimesh`` of copies of the arrays, built with ``process=False`` so the vertex order is kept (a
+        ``trimesh.PointCloud`` for a point cloud)."""
+        if self.is_point_cloud:
+            return trimesh.PointCloud(self.vertices.copy())
         return trimesh.Trimesh(vertices=self.vertices.copy(), faces=self.faces.copy(), process=False)
 
 
@@ -175,11 +224,13 @@ def inverse_permutation(order) -> np.ndarray:
 def edge_graph(mesh: Mesh) -> scipy.sparse.csr_matrix:
     """The symmetric sparse graph of edge lengths that Dijkstra runs on.
 
-    Every length is positive: `load_mesh` rejects duplicate vertices, so no edge has length zero. That matters because
-    ``scipy.sparse.csgraph`` treats an explicitly stored zero as a missing edge, which would silently cut the graph.
+    Every length is positive: `load_mesh` welds coincident vertices on a seam (and coincident points of a cloud),
+    and an interior edge between coincident vertices would border a zero-area face, which it drops. That matters
+    because ``scipy.sparse.csgraph`` treats an explicitly stored zero as a missing edge, which would silently cut
+    the graph.
 
     Args:
-      mesh: a validated `Mesh`.
+      mesh: a `Mesh`.
 
     Returns:
       ``[nv, nv]`` float64 csr matrix with ``G[i, j] = G[j, i] = |V[i] - V[j]|`` for every edge, both directions stored.
@@ -195,81 +246,99 @@ def load_mesh(
     source,
     *,
     name: str | None = None,
+    strict: bool = False,
     largest_component: bool = False,
     allow_nonmanifold: bool = False,
 ) -> Mesh:
-    """Read a triangle mesh and check that isojax can match it.
+    """Read a triangle mesh or a point cloud, repair what can be repaired, and refuse only what cannot be matched.
 
     OFF files are read by isojax itself (`_read_off`), strictly: the header's vertex and face counts must match the
     file, and every polygon is fan-triangulated from its first vertex (k - 2 triangles for k corners). Other formats
     are read with ``trimesh.load(path, process=False, maintain_order=True)``: trimesh's processing merges and reorders
     vertices, and its OBJ reader otherwise drops unreferenced vertices (shifting every later index), either of which
     would break a ground-truth vertex map; trimesh fan-triangulates their polygons the same way. Vertices are never
-    reordered. A file that trimesh reads as a ``Scene`` is accepted only if every geometry in it is a
-    ``Trimesh``; they are stacked in the scene's order, each with its scene transform applied. STL stores every
-    triangle's corners separately, so an STL file always fails the duplicate-vertex check.
+    reordered, and the file is never changed. A file that trimesh reads as a ``Scene`` is accepted only if every
+    geometry in it is a ``Trimesh`` (stacked in the scene's order, each with its scene transform applied) or every
+    one a ``PointCloud``.
 
-    Checks, in order (each raises a one-line ``"{name}: {problem}; {fix}"`` error):
+    Refused, each in one line ``"{name}: {problem}; {fix}"`` (whatever ``strict`` says):
 
-    1. the file exists, is not empty and can be read (`MeshFileError`);
-    2. it is a triangle mesh: faces exist, ``F`` is ``[m, 3]``, ``V`` is a non-empty ``[n, 3]`` (`MeshError`);
-    3. coordinates are finite, at most 1e50 in absolute value, and the mesh is more than 1e-50 across (beyond that,
+    1. the file is missing, empty or unreadable (`MeshFileError`);
+    2. it is neither a triangle mesh nor a point cloud: ``F`` is not ``[m, 3]``, ``V`` not a non-empty ``[n, 3]``;
+    3. coordinates that are not finite, beyond 1e50 in absolute value, or a shape under 1e-50 across (beyond that,
        squared lengths and areas overflow or underflow float64);
-    4. face indices are whole numbers in ``[0, n)``;
-    5. no degenerate face (a repeated vertex, or area <= 1e-16 * bbox diagonal**2: zero to double precision;
-       slivers are kept, they do not change edge-graph distances);
-    6. no two vertices at exactly the same position on a boundary (an unwelded seam; interior coincident vertices,
-       where a closed surface touches itself, are kept);
-    7. every vertex is used by a face (unless ``largest_component=True``, which drops unused ones);
-    8. one connected component (`ComponentError`), or, with ``largest_component=True``, keep the one with the most
-       faces (ties: most vertices, then lowest vertex index);
-    9. no edge is shared by more than two faces (`NonManifoldError`; ``allow_nonmanifold=True`` warns instead).
+    4. face indices that are not whole numbers in ``[0, n)``;
+    5. a point cloud of fewer than 8 distinct points.
 
-    Checks 1-7 look at the whole input: duplicate vertices are checked before components are chosen because they
-    usually mean a mesh split into loose triangles (as STL is), where "the largest component" would be one triangle.
-    Boundaries (open surfaces) are allowed.
+    Repaired (each repair warned about once, as an `isojax.errors.IsojaxWarning` ``"{name}: {what was found}; {what
+    isojax did}"``, and kept in `Mesh.repairs`): degenerate faces, unwelded seams, non-manifold edges and vertices,
+    unreferenced vertices, several components (the largest by area is matched; the others' vertices get no image),
+    inconsistent winding; boundaries are reported and matched as an open surface (`isojax.geometry.repair`). A point
+    cloud's coincident points are merged, and of its graph's components the largest is matched.
 
     Args:
-      source: a path (``str`` or ``os.PathLike``) to any format trimesh reads (OFF, PLY, OBJ, STL, ...), a
-        ``trimesh.Trimesh``, a ``(V, F)`` pair of array-likes (``[n, 3]`` coordinates, ``[m, 3]`` 0-based indices),
-        or a `Mesh` (returned as is, renamed if ``name`` is given).
-      name: what error messages and `Mesh.name` call the mesh; defaults to the path as given, ``"<array>"`` or
+      source: a path (``str`` or ``os.PathLike``) to any format trimesh reads (OFF, PLY, OBJ, STL, ...; a file with
+        vertices and no faces is a point cloud), a ``trimesh.Trimesh`` or ``trimesh.PointCloud``, a ``(V, F)`` pair
+        of array-likes (``[n, 3]`` coordinates, ``[m, 3]`` 0-based indices; ``F`` None or empty for a point cloud),
+        an ``[n, 3]`` array of points, or a `Mesh` (returned as is, renamed if ``name`` is given).
+      name: what messages and `Mesh.name` call the mesh; defaults to the path as given, ``"<array>"`` or
         ``"<trimesh>"``.
-      largest_component: keep only the largest connected component and drop unreferenced vertices, instead of
-        raising. `Mesh.vertex_index` records which input vertices were kept.
-      allow_nonmanifold: warn about edges shared by more than two faces instead of raising.
+      strict: refuse every defect instead of repairing it (isojax's behaviour before 0.3): `MeshError`,
+        `ComponentError` for several components, `NonManifoldError` for non-manifold edges. Boundaries are allowed.
+      largest_component: with ``strict``, keep the largest component and drop unreferenced vertices instead of
+        refusing them (without ``strict`` that is what happens anyway).
+      allow_nonmanifold: with ``strict``, warn about non-manifold edges and keep them instead of refusing them
+        (without ``strict`` their faces are repaired).
 
     Returns:
-      The validated `Mesh`, with the input's vertex order (minus dropped vertices).
+      The `Mesh`, in the input's vertex order (minus the vertices left out).
 
     Raises:
       MeshFileError: the file is missing, a directory, empty, of an unknown format or unreadable.
-      MeshError: the arrays fail checks 2-7.
-      ComponentError: more than one connected component and ``largest_component=False``.
-      NonManifoldError: non-manifold edges and ``allow_nonmanifold=False``.
+      MeshError: refusals 2-5, or with ``strict`` a defect.
     """
     if isinstance(source, Mesh):
         return source if name is None or name == source.name else dataclasses.replace(source, name=name)
+    label, V, F = _arrays(source, name)
+    is_stl = isinstance(source, (str, os.PathLike)) and Path(source).suffix.lower() == ".stl"
+    mesh = _validate(V, F, label, strict=strict, largest_component=largest_component,
+                     allow_nonmanifold=allow_nonmanifold, is_stl=is_stl)
+    for r in mesh.repairs:
+        warnings.warn(IsojaxWarning(r.message(label)), stacklevel=2)
+    return mesh
+
+
+def read_arrays(source, *, name: str | None = None) -> tuple[str, np.ndarray, np.ndarray | None]:
+    """``(name, V, F)`` of a source exactly as `load_mesh` reads it, before any check or repair (``F`` None for a
+    point cloud): to transform an input (e.g. shuffle it) and load the result as the file would be loaded."""
+    if isinstance(source, Mesh):
+        return source.name if name is None else name, source.vertices, source.faces
+    return _arrays(source, name)
+
+
+def _arrays(source, name):
     if isinstance(source, (str, os.PathLike)):
         label = name if name is not None else os.fspath(source)
         V, F = _read_file(Path(source), label)
     elif isinstance(source, trimesh.Trimesh):
         label = name if name is not None else "<trimesh>"
         V, F = source.vertices, source.faces
+    elif isinstance(source, trimesh.PointCloud):
+        label = name if name is not None else "<trimesh>"
+        V, F = source.vertices, None
     elif isinstance(source, (tuple, list)) and len(source) == 2:
         label = name if name is not None else "<array>"
         V, F = source
+    elif isinstance(source, np.ndarray) and source.ndim == 2:
+        label = name if name is not None else "<array>"
+        V, F = source, None
     else:
         label = name if name is not None else "<input>"
         raise MeshError(
             f"{label}: cannot read a mesh from a {type(source).__name__}; "
-            "pass a file path, a trimesh.Trimesh, a (V, F) pair of arrays or a Mesh"
+            "pass a file path, a trimesh.Trimesh, a (V, F) pair of arrays, an [n, 3] array of points or a Mesh"
         )
-    is_stl = isinstance(source, (str, os.PathLike)) and Path(source).suffix.lower() == ".stl"
-    return _validate(
-        V, F, label, largest_component=largest_component, allow_nonmanifold=allow_nonmanifold, is_stl=is_stl
-    )
-
+    return label, V, F
 
 def _read_file(path: Path, name: str) -> tuple[np.ndarray, np.ndarray | None]:
     """Check 1: read ``path`` with trimesh; returns ``V`` and ``F`` (``None`` for a point cloud)."""
@@ -430,12 +499,6 @@ def _read_off(path: Path, name: str) -> tuple[np.ndarray, np.ndarray | None]:
     return V, np.array(F, dtype=np.int64).reshape(-1, 3)
 
 
-def _examples(items) -> str:
-    """The first few items of a sequence, for an error message."""
-    items = list(items)
-    s = ", ".join(str(i) for i in items[:_N_EXAMPLES])
-    return s + (", ..." if len(items) > _N_EXAMPLES else "")
-
 
 def _as_vertices(V, name: str) -> np.ndarray:
     """Check 2 for ``V``: a non-empty ``[n, 3]`` real array, returned as C-contiguous float64 (a copy)."""
@@ -454,19 +517,14 @@ def _as_vertices(V, name: str) -> np.ndarray:
     return np.array(V, dtype=np.float64, order="C", copy=True)
 
 
-def _as_faces(F, name: str, n_vertices: int) -> np.ndarray:
-    """Checks 2 and 4 for ``F``: an ``[m, 3]`` array of whole numbers, returned as int64 (a copy)."""
+def _as_faces(F, name: str, n_vertices: int) -> np.ndarray | None:
+    """Checks 2 and 4 for ``F``: an ``[m, 3]`` array of whole numbers, returned as int64 (a copy); None for no faces
+    (a point cloud)."""
     if F is None:
-        raise MeshError(
-            f"{name}: a point cloud ({n_vertices} vertices, no faces); isojax needs a triangle mesh "
-            "(reconstruct a surface first, e.g. screened Poisson in MeshLab or Open3D)"
-        )
+        return None
     F = np.asarray(F)
     if F.size == 0:
-        raise MeshError(
-            f"{name}: no faces, so a point cloud of {n_vertices} vertices; isojax needs a triangle mesh "
-            "(reconstruct a surface first, e.g. screened Poisson in MeshLab or Open3D)"
-        )
+        return None  # a point cloud
     if F.ndim != 2 or F.shape[1] != 3:
         if F.ndim == 2 and F.shape[1] == 4:
             fix = "split each quad into two triangles, e.g. trimesh.geometry.triangulate_quads(F)"
@@ -482,7 +540,7 @@ def _as_faces(F, name: str, n_vertices: int) -> np.ndarray:
     if bad.any():
         raise MeshError(
             f"{name}: {int(bad.any(axis=1).sum())} faces hold non-integer indices (e.g. faces "
-            f"{_examples(np.flatnonzero(bad.any(axis=1)))}); pass F as an integer array of 0-based vertex indices"
+            f"{examples(np.flatnonzero(bad.any(axis=1)))}); pass F as an integer array of 0-based vertex indices"
         )
     return F.astype(np.int64)
 
@@ -492,39 +550,9 @@ def _rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", a, b)
 
 
-def _face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """``[m]`` triangle areas of faces ``F`` ``[m, 3]`` over vertices ``V`` ``[n, 3]``."""
-    v0 = V[F[:, 0]]
-    a, b = V[F[:, 1]] - v0, V[F[:, 2]] - v0
-    # Spelled out: np.cross and np.linalg.norm are several times slower on [m, 3] arrays.
-    c = np.stack(
-        [
-            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
-            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
-            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
-        ],
-        axis=1,
-    )
-    return 0.5 * np.sqrt(_rowdot(c, c))
-
-
-def _unique_edges(F: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
-    """Unique undirected edges of faces ``F`` ``[m, 3]``.
-
-    Returns:
-      ``edges`` ``[ne, 2]`` int64 (``i < j``, lexicographically sorted, read-only) and ``counts`` ``[ne]`` int64, the
-      number of faces that contain each edge.
-    """
-    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    lo, hi = np.minimum(e[:, 0], e[:, 1]), np.maximum(e[:, 0], e[:, 1])
-    # One int64 key per edge; sorting keys sorts the edges lexicographically (n_vertices**2 fits int64 for n < 3e9).
-    keys, counts = np.unique(lo * np.int64(n_vertices) + hi, return_counts=True)
-    edges = np.stack([keys // n_vertices, keys % n_vertices], axis=1)
-    return _readonly(edges), _readonly(counts)
-
-
-def _validate(V, F, name: str, *, largest_component: bool, allow_nonmanifold: bool, is_stl: bool = False) -> Mesh:
-    """Checks 2-9 on raw arrays; see `load_mesh`. ``is_stl`` adds an STL hint to the duplicate-vertex error."""
+def _validate(V, F, name: str, *, strict: bool, largest_component: bool, allow_nonmanifold: bool,
+              is_stl: bool = False) -> Mesh:
+    """Refusals 2-5 and the repairs on raw arrays; see `load_mesh`. ``is_stl`` adds an STL hint to a refusal."""
     V = _as_vertices(V, name)
     n = V.shape[0]
     F = _as_faces(F, name, n)
@@ -534,9 +562,8 @@ def _validate(V, F, name: str, *, largest_component: bool, allow_nonmanifold: bo
     if bad_v.any():
         raise MeshError(
             f"{name}: {int(bad_v.sum())} of {n} vertices have NaN or infinite coordinates (e.g. vertices "
-            f"{_examples(np.flatnonzero(bad_v))}); fix or remove them (and the faces using them) before matching"
+            f"{examples(np.flatnonzero(bad_v))}); fix or remove them (and the faces using them) before matching"
         )
-
     big = float(np.abs(V).max())
     if big > _MAX_COORDINATE:
         raise MeshError(
@@ -549,6 +576,8 @@ def _validate(V, F, name: str, *, largest_component: bool, allow_nonmanifold: bo
             f"{name}: the mesh is only {extent:.3g} across (isojax's limit is {_MIN_EXTENT:g}: areas would underflow "
             "double precision); rescale the mesh, e.g. to unit size, before matching"
         )
+    if F is None:
+        return _point_cloud(V, name, strict=strict, largest_component=largest_component)
 
     # 4. Index range.
     f_min, f_max = int(F.min()), int(F.max())
@@ -559,101 +588,61 @@ def _validate(V, F, name: str, *, largest_component: bool, allow_nonmanifold: bo
             f"faces must hold 0-based vertex indices in [0, {n}){one_based}"
         )
 
-    # 5. Degenerate faces.
-    repeated = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
-    bbox_diag2 = float(np.sum(np.ptp(V, axis=0) ** 2))
-    degenerate = repeated | (_face_areas(V, F) <= _ZERO_AREA_RTOL * bbox_diag2)
-    if degenerate.any():
-        raise MeshError(
-            f"{name}: {int(degenerate.sum())} degenerate faces (a repeated vertex or zero area), e.g. faces "
-            f"{_examples(np.flatnonzero(degenerate))}; remove them before matching, e.g. with trimesh "
-            "mesh.update_faces(mesh.nondegenerate_faces()), which keeps vertex indices"
-        )
+    r = repair_surface(V, F, name, strict=strict, largest_component=largest_component,
+                       allow_nonmanifold=allow_nonmanifold, is_stl=is_stl)
+    mesh = Mesh(vertices=_readonly(r.V), faces=_readonly(r.F), name=name, vertex_index=_readonly(r.vertex_index),
+                n_input_vertices=n, file_vertex=_readonly(r.file_vertex), repairs=r.repairs)
+    # The edge table was needed for the repairs; seed Mesh.edges' cache with it rather than recompute it.
+    mesh.__dict__["_edges_and_counts"] = (_readonly(r.edges), _readonly(r.counts))
+    return mesh
 
-    # 6. Duplicate vertices: sort rows lexicographically and compare neighbors (== treats -0.0 and 0.0 as equal).
-    # A coincident pair is an unwelded seam (an error) when either vertex lies on a boundary edge or is used by no
-    # face; two interior vertices at one position are a point where a closed surface touches itself (some FAUST
-    # remeshings have them), which Dijkstra on the edge graph handles, so they are kept.
-    edges, counts = _unique_edges(F, n)
-    on_seam = np.ones(n, dtype=bool)
-    on_seam[F.ravel()] = False
-    on_seam[edges[counts == 1].ravel()] = True
-    order = np.lexsort((V[:, 2], V[:, 1], V[:, 0]))
-    Vs = V[order]
-    same = (Vs[1:] == Vs[:-1]).all(axis=1)
-    same &= on_seam[order[:-1]] | on_seam[order[1:]]
-    if same.any():
-        # lexsort is stable, so each pair is already (lower index, higher index).
-        pairs = np.stack([order[:-1][same], order[1:][same]], axis=1)
-        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
-        stl = " (STL stores each triangle's corners separately, so prefer OFF, PLY or OBJ)" if is_stl else ""
-        raise MeshError(
-            f"{name}: {int(same.sum())} duplicate vertices (same coordinates as another vertex, on a boundary: an "
-            f"unwelded seam), e.g. pairs {_examples(f'({i}, {j})' for i, j in pairs)}; merge them before "
-            f"matching{stl}, e.g. with trimesh mesh.merge_vertices(), which changes vertex indices (remap any "
-            "ground truth)"
-        )
 
-    # 7. Unreferenced vertices.
-    referenced = np.zeros(n, dtype=bool)
-    referenced[F.ravel()] = True
-    n_unref = n - int(referenced.sum())
-    if n_unref and not largest_component:
-        raise MeshError(
-            f"{name}: {n_unref} unreferenced vertices (used by no face), e.g. vertices "
-            f"{_examples(np.flatnonzero(~referenced))}; remove them (trimesh mesh.remove_unreferenced_vertices(), "
-            "which re-indexes) or pass largest_component=True / --largest-component to drop them"
-        )
+def _point_cloud(V: np.ndarray, name: str, *, strict: bool, largest_component: bool) -> Mesh:
+    """A point cloud's `Mesh`: coincident points merged, the largest component of its graph kept."""
+    from .pointcloud import PointCloudGeometry
 
-    # 8. Connected components, through faces (unreferenced vertices are singleton labels, not counted as surfaces).
-    graph = scipy.sparse.csr_matrix((np.ones(len(edges), dtype=np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
-    _, labels = scipy.sparse.csgraph.connected_components(graph, directed=False)
-    face_label = labels[F[:, 0]]
-    comps, faces_per_comp = np.unique(face_label, return_counts=True)
-    vertex_index = np.arange(n, dtype=np.int64)
-    if len(comps) > 1 and not largest_component:
-        sizes = np.sort(faces_per_comp)[::-1]
-        raise ComponentError(
-            f"{name}: {len(comps)} connected components (faces per component: {_examples(sizes)}); isojax needs one "
-            "connected surface (pass largest_component=True / --largest-component to keep the largest)"
-        )
-    if len(comps) > 1 or n_unref:
-        verts_per_comp = np.bincount(labels[referenced], minlength=labels.max() + 1)[comps]
-        _, first_vertex = np.unique(labels, return_index=True)  # lowest vertex index of each label
-        # Most faces, then most vertices, then the lowest vertex index (lexsort's last key is the primary one).
-        best = comps[np.lexsort((first_vertex[comps], -verts_per_comp, -faces_per_comp))[0]]
-        keep = referenced & (labels == best)
-        vertex_index = np.flatnonzero(keep).astype(np.int64)
-        # vertex_index is ascending, so the re-indexing is monotonic: kept edges stay i < j and sorted.
-        new_index = np.full(n, -1, dtype=np.int64)
-        new_index[vertex_index] = np.arange(len(vertex_index))
-        F = new_index[F[face_label == best]]
-        edge_keep = keep[edges[:, 0]]
-        edges, counts = _readonly(new_index[edges[edge_keep]]), _readonly(counts[edge_keep])
-        V = np.ascontiguousarray(V[vertex_index])
-
-    # 9. Non-manifold edges (reported in the input's vertex indices).
-    nonmanifold = counts > 2
-    if nonmanifold.any():
-        bad = vertex_index[edges[nonmanifold]]
-        problem = (
-            f"{name}: {int(nonmanifold.sum())} non-manifold edges (shared by more than two faces), e.g. "
-            f"{_examples(f'({i}, {j})' for i, j in bad)}"
-        )
-        if not allow_nonmanifold:
-            raise NonManifoldError(
-                f"{problem}; repair the mesh (e.g. MeshLab 'Repair non Manifold Edges') or pass "
-                "allow_nonmanifold=True / --allow-nonmanifold to proceed anyway"
-            )
-        warnings.warn(f"{problem}; proceeding because allow_nonmanifold=True", stacklevel=3)
-
-    mesh = Mesh(
-        vertices=_readonly(V),
-        faces=_readonly(F),
-        name=name,
-        vertex_index=_readonly(vertex_index),
-        n_input_vertices=n,
-    )
-    # The edge table was needed for the checks; seed Mesh.edges' cache with it rather than recompute it.
-    mesh.__dict__["_edges_and_counts"] = (edges, counts)
+    n = len(V)
+    repairs = []
+    W = V + 0.0  # -0.0 -> 0.0
+    _, first, inverse = np.unique(W, axis=0, return_index=True, return_inverse=True)
+    twin = first[inverse.ravel()].astype(np.int64)  # the lowest-index point at each position
+    if len(first) < _MIN_POINTS:
+        raise MeshError(f"{name}: a point cloud of {len(first)} distinct points; isojax needs at least {_MIN_POINTS} "
+                        "(and a surface sampled densely enough to be matched)")
+    dup = np.flatnonzero(twin != np.arange(n))
+    if len(dup):
+        found = (f"{len(dup)} duplicate points (same coordinates as another point), e.g. pairs "
+                 f"{examples(f'({twin[i]}, {i})' for i in dup)}")
+        if strict:
+            raise MeshError(f"{name}: {found}; remove them before matching, or leave out strict to let isojax merge "
+                            "them")
+        repairs.append(Repair("duplicate_points", len(dup), found, "merged each with its twin (both get the same "
+                              "image)"))
+    keep = np.sort(first).astype(np.int64)
+    cloud = PointCloudGeometry(np.ascontiguousarray(V[keep]))
+    m = len(keep)
+    e = cloud.edges
+    g = scipy.sparse.coo_matrix((np.ones(len(e), np.int8), (e[:, 0], e[:, 1])), shape=(m, m))
+    n_comp, labels = scipy.sparse.csgraph.connected_components(g, directed=False)
+    if n_comp > 1:
+        area = np.bincount(labels, weights=cloud.mass)
+        ranked = np.argsort(-area, kind="stable")
+        share = area[ranked] / area.sum()
+        found = (f"{n_comp} separate groups of points (their local triangulations do not connect; points per group: "
+                 f"{examples(np.bincount(labels)[ranked])}; share of the area: "
+                 f"{examples(f'{100 * a:.3g}%' for a in share)})")
+        if strict and not largest_component:
+            raise MeshError(f"{name}: {found}; isojax needs one connected cloud (pass largest_component=True / "
+                            "--largest-component to keep the largest, or leave out strict)")
+        sel = labels == ranked[0]
+        repairs.append(Repair("components", n_comp, found, f"matched the largest by area; the other "
+                              f"{int((~sel).sum())} points get no image (-1)"))
+        keep = keep[sel]
+        cloud = PointCloudGeometry(np.ascontiguousarray(V[keep]))
+    new = np.full(n, -1, dtype=np.int64)
+    new[keep] = np.arange(len(keep))
+    mesh = Mesh(vertices=_readonly(cloud.V), faces=_readonly(np.zeros((0, 3), dtype=np.int64)), name=name,
+                vertex_index=_readonly(keep), n_input_vertices=n, file_vertex=_readonly(new[twin]),
+                repairs=tuple(repairs))
+    mesh.__dict__["cloud"] = cloud
     return mesh

@@ -13,6 +13,7 @@ import numpy as np
 
 __all__ = [
     "vertex_normals",
+    "mesh_normals",
     "Frames",
     "tangent_directions",
     "orientation_signs",
@@ -35,13 +36,14 @@ def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 _NORMALS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Mesh -> its vertex normals
 
 
-def _mesh_normals(mesh) -> np.ndarray:
-    """`vertex_normals` of a `Mesh`, computed once per mesh (a mesh in many pairs, or matched many times)."""
+def mesh_normals(mesh) -> np.ndarray:
+    """`vertex_normals` of a `Mesh` (a point cloud's: its PCA normals, oriented consistently,
+    `isojax.geometry.pointcloud`), computed once per mesh (a mesh in many pairs, or matched many times)."""
     try:
         return _NORMALS[mesh]
     except (KeyError, TypeError):
         pass
-    N = vertex_normals(mesh.vertices, mesh.faces)
+    N = np.array(mesh.cloud.normals) if mesh.is_point_cloud else vertex_normals(mesh.vertices, mesh.faces)
     N.setflags(write=False)
     try:
         _NORMALS[mesh] = N
@@ -64,7 +66,7 @@ class Frames:
     def __init__(self, geo, base_idx, radius: float, ball: float = 0.3):
         self._V = geo.mesh.vertices
         self._base = np.asarray(base_idx, dtype=np.int64)
-        self.N = _mesh_normals(geo.mesh)[self._base]
+        self.N = mesh_normals(geo.mesh)[self._base]
         self._rows = geo.rows(self._base)  # [n, nv], the cached block: no copy
         g = geo.graph
         # Longest edge at each vertex (every vertex has an edge: validated meshes have no unreferenced vertices).

@@ -148,8 +148,7 @@ class ShapeBook:
         return self.index[key]
 
     def _load_options(self) -> dict:
-        c = self.config
-        return dict(largest_component=c.largest_component, allow_nonmanifold=c.allow_nonmanifold)
+        return self.config.load_options()
 
     def _prepare(self, jobs: dict[int, set]) -> None:
         todo = {i: sorted(j, key=str) for i, j in jobs.items() if self.shapes[i].error is None}

@@ -79,9 +79,7 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
 
 def _file_order(geo_src, geo_tgt, dense: np.ndarray) -> np.ndarray:
     """A dense map in loaded indices -> the input files' vertex order (-1 for a dropped source vertex)."""
-    out = np.full(geo_src.mesh.n_input_vertices, -1, dtype=np.int64)
-    out[geo_src.mesh.to_file_index(np.arange(geo_src.n_vertices))] = geo_tgt.mesh.to_file_index(dense)
-    return out
+    return geo_src.mesh.to_file_order(geo_tgt.mesh.to_file_index(dense))
 
 
 def _result(geo_src, geo_tgt, coarse: Level, coarse_hyp: Hypotheses, fine_hyp: Hypotheses, orient,

@@ -1,0 +1,136 @@
+"""Point clouds (vertices, no faces): the geometry a mesh's faces would give, estimated from the points alone.
+
+    graph      the k-nearest-neighbour graph (k = 30) pruned to each point's local Delaunay neighbours: the edges of
+               robust-laplacian's local triangulations (Sharp & Crane 2020), which Dijkstra runs on
+    Laplacian  robust-laplacian's point-cloud Laplacian and its lumped mass (the point areas)
+    normals    PCA of each point's nearest neighbours, oriented consistently along a minimum spanning tree of the
+               graph (Hoppe et al. 1992), then outwards
+    curvature  Gaussian curvature from a quadric fitted in each PCA frame, times the point's area (the angle defect's
+               counterpart)
+
+`PointCloudGeometry` holds them for one cloud; `isojax.geometry.mesh.Mesh` builds it on first need.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+from scipy.spatial import cKDTree
+
+__all__ = ["N_NEIGHBORS", "N_NORMAL", "PointCloudGeometry", "laplacian_and_mass", "graph_edges", "pca_normals",
+           "orient_normals", "gaussian_curvature"]
+
+#: Neighbours of the local triangulations (robust-laplacian's default).
+N_NEIGHBORS = 30
+#: Neighbours of each point's PCA normal and quadric.
+N_NORMAL = 12
+
+
+def laplacian_and_mass(V: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+    """``(L [n, n], mass [n])``: robust-laplacian's positive semi-definite point-cloud Laplacian and lumped areas."""
+    import robust_laplacian
+
+    L, M = robust_laplacian.point_cloud_laplacian(np.ascontiguousarray(V, dtype=np.float64), n_neighbors=N_NEIGHBORS)
+    return sp.csr_matrix(L), np.asarray(M.diagonal(), dtype=np.float64)
+
+
+def graph_edges(L: sp.spmatrix) -> np.ndarray:
+    """``[ne, 2]`` int64 unique edges ``i < j`` (sorted) of the Laplacian's sparsity pattern: each point joined to
+    its neighbours in the local triangulations."""
+    L = sp.triu(L, k=1).tocoo()
+    keep = L.data != 0
+    e = np.stack([L.row[keep], L.col[keep]], axis=1).astype(np.int64)
+    return e[np.lexsort((e[:, 1], e[:, 0]))]
+
+
+def pca_normals(V: np.ndarray, k: int = N_NORMAL) -> tuple[np.ndarray, np.ndarray]:
+    """``(N [n, 3], idx [n, k])``: unit normals (unoriented), the least-variance direction of each point's ``k``
+    nearest points, and those points."""
+    _, idx = cKDTree(V).query(V, k=min(k, len(V)))
+    P = V[idx] - V[idx].mean(axis=1, keepdims=True)
+    _, U = np.linalg.eigh(np.einsum("nki,nkj->nij", P, P))
+    return np.ascontiguousarray(U[:, :, 0]), idx
+
+
+def orient_normals(V: np.ndarray, N: np.ndarray, edges: np.ndarray, mass: np.ndarray) -> np.ndarray:
+    """Normals flipped to one orientation: along a minimum spanning tree of the graph weighted by
+    1 - |n_i . n_j| + |n_i . e| + |n_j . e| (e the edge's direction: flat, tangent neighbours first, where the sign
+    is safest; an edge across a gap between two sheets runs along their normals and comes last), then the whole
+    (each component) so that the area-weighted sum of n . (x - centroid) is positive (outwards on a closed surface).
+    On FAUST's 5K vertices 93-95% of the normals then agree with the mesh's (94% on TOSCA's centaur, 97% on the cat),
+    against 85-88% without the tangent terms."""
+    n = len(V)
+    i, j = edges[:, 0], edges[:, 1]
+    e = V[j] - V[i]
+    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
+    w = (1.0 - np.abs(np.einsum("ij,ij->i", N[i], N[j])) + np.abs(np.einsum("ij,ij->i", N[i], e))
+         + np.abs(np.einsum("ij,ij->i", N[j], e)) + 1e-9)  # stored zeros would be missing edges
+    g = sp.coo_matrix((w, (i, j)), shape=(n, n)).tocsr()
+    tree = csgraph.minimum_spanning_tree(g)
+    tree = tree + tree.T
+    N = N.copy()
+    n_comp, comp = csgraph.connected_components(tree, directed=False)
+    for root in np.unique(comp, return_index=True)[1]:
+        order, pred = csgraph.breadth_first_order(tree, int(root), directed=False)
+        sign = np.ones(n)
+        child = order[1:]
+        dots = np.einsum("ij,ij->i", N[child], N[pred[child]])
+        flips = (dots < 0).tolist()
+        s = sign.tolist()
+        for c, p, f in zip(child.tolist(), pred[child].tolist(), flips, strict=True):  # parents before children
+            s[c] = -s[p] if f else s[p]
+        N[order] *= np.asarray(s)[order, None]
+    for k in range(n_comp):
+        sel = comp == k
+        c = V[sel].mean(axis=0)
+        if np.sum(mass[sel] * np.einsum("ij,ij->i", N[sel], V[sel] - c)) < 0:
+            N[sel] *= -1.0
+    return N
+
+
+def gaussian_curvature(V: np.ndarray, N: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``[n]`` Gaussian curvature at each point from the quadric z = a x^2 + b xy + c y^2 + d x + e y fitted (least
+    squares) to its neighbours ``idx`` in its frame (z along the normal): K = (4ac - b^2) / (1 + d^2 + e^2)^2."""
+    t1 = np.cross(N, np.where(np.abs(N[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]]))
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(N, t1)
+    P = V[idx] - V[:, None, :]
+    x, y, z = (np.einsum("nki,ni->nk", P, t) for t in (t1, t2, N))
+    A = np.stack([x * x, x * y, y * y, x, y], axis=-1)  # [n, k, 5]
+    G = np.einsum("nki,nkj->nij", A, A) + 1e-12 * np.eye(5)
+    coef = np.linalg.solve(G, np.einsum("nki,nk->ni", A, z)[..., None])[..., 0]
+    a, b, c, d, e = coef.T
+    return (4.0 * a * c - b * b) / (1.0 + d * d + e * e) ** 2
+
+
+class PointCloudGeometry:
+    """The estimated geometry of one point cloud ``V`` ``[n, 3]`` (each part computed on first use).
+
+    Attributes:
+      L: ``[n, n]`` robust-laplacian's point-cloud Laplacian; mass: ``[n]`` point areas (their sum: the area).
+      edges: ``[ne, 2]`` the geodesic graph's edges (`graph_edges`).
+    """
+
+    def __init__(self, V: np.ndarray):
+        self.V = V
+        self.L, self.mass = laplacian_and_mass(V)
+        self.edges = graph_edges(self.L)
+
+    @functools.cached_property
+    def _normals_and_neighbors(self) -> tuple[np.ndarray, np.ndarray]:
+        N, idx = pca_normals(self.V)
+        return orient_normals(self.V, N, self.edges, self.mass), idx
+
+    @property
+    def normals(self) -> np.ndarray:
+        """``[n, 3]`` consistently oriented unit normals."""
+        return self._normals_and_neighbors[0]
+
+    @functools.cached_property
+    def angle_defects(self) -> np.ndarray:
+        """``[n]`` Gaussian curvature times point area: what a mesh's angle defect estimates."""
+        N, idx = self._normals_and_neighbors
+        return gaussian_curvature(self.V, N, idx) * self.mass
