@@ -224,7 +224,11 @@ class ChoiceWeights:
 @dataclasses.dataclass(frozen=True)
 class TrackedOptions:
     """The knobs of the tracked (default) method, `isojax.tracked`. Lengths are in units of the coarse patch radius
-    r unless they say otherwise; counts of vertices are counts of the source mesh's vertices.
+    r unless they say otherwise. Counts of vertices are counts at the source mesh's resolution: the counts of TARGET
+    vertices searched around an image (``refine_candidates``, ``zoomout_neighbors``) are scaled by
+    n_target / n_source (`target_count`), so that they cover the same part of the surface when the target is finer
+    or coarser than the source; the counts of source vertices sampled for a statistic (``zoomout_subsample``,
+    ``probes``) are sample sizes and do not scale (docs/results.md, "Different resolutions").
 
     Attributes:
       hypotheses: M, the candidate maps built at the coarse level (the lowest-L sign patterns; min(M, 2^k) of them).
@@ -237,6 +241,7 @@ class TrackedOptions:
       same_factor: two hypotheses whose fine images lie within this many fine radii (r / 2) of each other on average
         are one.
       refine_scale: anchor weights exp(-d / (refine_scale r)) of the vertex refinement.
+      refine_candidates: target vertices (geodesically nearest the current image) the refinement tries per image.
       trilateration_k: landmarks per vertex in the trilateration; trilateration_eps: its weights' offset (r).
       candidate_factor: trilateration candidates: the target vertices within about this many fine radii.
       n_eigenpairs: Laplace-Beltrami eigenpairs of each shape.
@@ -260,6 +265,7 @@ class TrackedOptions:
     min_orientation: float = 0.5
     same_factor: float = 0.25
     refine_scale: float = 1.5
+    refine_candidates: int = 512
     trilateration_k: int = 12
     trilateration_eps: float = 0.2
     candidate_factor: float = 1.5
@@ -290,6 +296,14 @@ class TrackedOptions:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
+    @staticmethod
+    def target_count(count: int, n_target: int, n_source: int, *, step: int = 8) -> int:
+        """A count of target vertices given at the source's resolution (``refine_candidates``,
+        ``zoomout_neighbors``), scaled by ``n_target / n_source`` and rounded to a multiple of ``step`` (pairs of
+        similar sizes share compiled kernels; a same-resolution pair keeps the count), at most ``n_target``."""
+        scaled = count * n_target / max(n_source, 1)
+        return int(min(max(step, step * round(scaled / step)), n_target))
+
 
 _TRACKED_RULES = {
     "hypotheses": _int(1, why="how many candidate maps the tracked method builds (default 16, at most 2^k)"),
@@ -300,6 +314,7 @@ _TRACKED_RULES = {
     "min_orientation": _real(0.0, 1.0, why="an orientation agreement (default 0.5)"),
     "same_factor": _real(0.0, why="a distance in units of the fine radius (default 0.25)"),
     "refine_scale": _real(0.0, lo_open=True, why="a distance in units of r (default 1.5)"),
+    "refine_candidates": _int(1, why="target vertices tried per image (default 512)"),
     "trilateration_k": _int(1, why="landmarks per vertex (default 12)"),
     "trilateration_eps": _real(0.0, lo_open=True, why="a distance in units of r (default 0.2)"),
     "candidate_factor": _real(0.0, lo_open=True, why="a multiple of the fine radius (default 1.5)"),

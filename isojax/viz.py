@@ -78,6 +78,11 @@ def _side_by_side(ax, Vs, Fs, Vt, Ft, color_src, color_tgt, max_faces):
     Pt = Pt + shift
     light = np.array([0.0, 0.0, 1.0])  # toward the viewer
     for P, F, col in ((Ps, Fs, color_src), (Pt, Ft, color_tgt)):
+        if len(F) == 0:  # a point cloud: its points, far to near
+            order = np.argsort(P[:, 2])
+            c = np.asarray(col, float)
+            ax.scatter(P[order, 1], P[order, 0], s=2.0, c=c[order] if c.ndim == 2 else [c], linewidths=0, zorder=1)
+            continue
         n = np.cross(P[F[:, 1]] - P[F[:, 0]], P[F[:, 2]] - P[F[:, 0]])
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
         _draw_mesh(ax, P[:, [1, 0]], P[:, 2], F, np.abs(n @ light), col, max_faces)
@@ -213,7 +218,8 @@ def export_pair(dense_map, source, target, out_dir, *, names=("source", "target"
     paths = []
     for mesh, col, name in ((ms, cs, names[0]), (mt, ct, names[1])):
         rgba = np.concatenate([np.round(255 * np.clip(col, 0, 1)), np.full((len(col), 1), 255)], 1).astype(np.uint8)
-        tm = trimesh.Trimesh(mesh.vertices, mesh.faces, vertex_colors=rgba, process=False)
+        tm = trimesh.PointCloud(mesh.vertices, colors=rgba) if mesh.is_point_cloud else \
+            trimesh.Trimesh(mesh.vertices, mesh.faces, vertex_colors=rgba, process=False)
         path = out / f"{name}.ply"
         atomic_write(path, tm.export(file_type="ply"))
         paths.append(path)

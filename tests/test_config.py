@@ -57,6 +57,7 @@ BAD_TRACKED = {
     "min_orientation": [-0.1, 1.5, NAN],
     "same_factor": [-1.0, INF],
     "refine_scale": [0.0, -1.0, NAN],
+    "refine_candidates": [0, 2.5],
     "trilateration_k": [0, 1.5],
     "trilateration_eps": [0.0, INF],
     "candidate_factor": [0.0, "1"],

@@ -7,13 +7,15 @@ ground-truth map is permuted with the vertices so scores stay exact. `PROTOCOLS`
 
 from __future__ import annotations
 
+import dataclasses
+import warnings
 import zlib
 from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ..errors import IsojaxError
+from ..errors import IsojaxError, IsojaxWarning
 from ..geometry.geodesics import MeshGeodesics
 from ..geometry.mesh import Mesh, inverse_permutation, load_mesh, read_arrays
 from .groundtruth import VertexMap
@@ -51,7 +53,8 @@ def shuffle_and_move(target, *, seed: int = 0, shuffle: bool = True, move: bool 
     """Relabel a mesh's vertices by a seeded random permutation and apply a seeded random rigid motion.
 
     The input is shuffled as it was read, before `load_mesh`'s repairs (a defective file stays defective, a point
-    cloud a point cloud), and then loaded: the order runs over the file's vertices.
+    cloud a point cloud), and then loaded: the order runs over the file's vertices. The repairs (and their warnings)
+    are those of the input as given, in its own vertex indices.
 
     Args:
       target: anything `load_mesh` accepts.
@@ -61,6 +64,7 @@ def shuffle_and_move(target, *, seed: int = 0, shuffle: bool = True, move: bool 
     Returns:
       `ShuffledTarget`; faces are re-indexed, so the surface is unchanged.
     """
+    original = load_mesh(target)  # its repairs, warned about in the input's own indices
     name, V, F = read_arrays(target)
     V = np.asarray(V, dtype=np.float64)
     rng = np.random.default_rng(seed)
@@ -71,8 +75,10 @@ def shuffle_and_move(target, *, seed: int = 0, shuffle: bool = True, move: bool 
     t = rng.normal(size=3) * float(np.ptp(V, axis=0).max()) if move else np.zeros(3)
     V = V[order] @ R.T + t
     points = F is None or np.asarray(F).size == 0
-    mesh = load_mesh(V if points else (V, inv[np.asarray(F, dtype=np.int64)]), name=name)
-    return ShuffledTarget(mesh, order, R, t)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IsojaxWarning)
+        mesh = load_mesh(V if points else (V, inv[np.asarray(F, dtype=np.int64)]), name=name)
+    return ShuffledTarget(dataclasses.replace(mesh, repairs=original.repairs), order, R, t)
 
 
 class ShapeCache:

@@ -83,6 +83,10 @@ def records(pair: Pair, geo_src, geo_tgt, moved, results: dict, config: MatchCon
                                    gt, gt_sym, res.dense_map, method=method, seconds=res.timings.get("total", 0.0),
                                    **{k: res.tracked.choice[k] for k in ("winner", "runner_up", "margin")}))
     rows.append(_row(base, ctx, oracle_perm(ctx.G), method="ground-truth map", seconds=0.0))
+    repairs = [dict(mesh=role, file=str(path), **r.to_dict()) for role, geo, path in
+               (("source", geo_src, pair.source), ("target", geo_tgt, pair.target)) for r in geo.mesh.repairs]
+    if repairs:
+        rows[0]["repairs"] = repairs
     for name in peers:
         from .peers import run_peer
 

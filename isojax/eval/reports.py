@@ -107,6 +107,13 @@ def summary_markdown(rows: list[dict], title: str = "", skipped: dict | None = N
                 f"{len(conf)}/{len(sel)} ({len(mirror)}) | {n_flipped} | {dense} | {mean('seconds'):.2f} |"
             )
     lines += ["", f"One row per pair: pairs.md ({len({r['pair'] for r in rows})} pairs)."]
+    repairs = {(x["file"], x["found"], x["action"]): x for r in rows for x in r.get("repairs", [])}
+    if repairs:
+        lines += ["", f"## Repairs ({len(repairs)})", "", "What the loader repaired in the meshes (`isojax.load_mesh`; "
+                  "vertex indices in each file's own order).", "", "| mesh | what was found | what isojax did |",
+                  "|---|---|---|"]
+        lines += [f"| {f} | {found.replace('|', '/')} | {action.replace('|', '/')} |"
+                  for f, found, action in repairs]
     if skipped:
         lines += ["", f"## Skipped ({len(skipped)})", "", "| pair or mesh | reason |", "|---|---|"]
         lines += [f"| {k} | {v.replace('|', '/')} |" for k, v in skipped.items()]

@@ -175,12 +175,48 @@ def _degenerate(V, F, name, strict, repairs) -> np.ndarray:
         raise MeshError(f"{name}: {found}; remove them before matching, e.g. with trimesh "
                         "mesh.update_faces(mesh.nondegenerate_faces()), which keeps vertex indices (or leave out "
                         "strict to let isojax drop them)")
-    out = F[~bad]
+    out, closed = _close_t_junctions(V, F, bad & ~repeated)
     if len(out) == 0:
         raise MeshError(f"{name}: every face is degenerate (a repeated vertex or zero area); isojax needs a surface "
                         "(or pass the vertices alone to match them as a point cloud)")
-    repairs.append(Repair("degenerate_faces", int(bad.sum()), found, "dropped them" + _orphans(F, out, len(V))))
+    action = "dropped them" + (f" (and split the {closed} faces across their long edges, closing the T-junctions)"
+                               if closed else "")
+    repairs.append(Repair("degenerate_faces", int(bad.sum()), found, action + _orphans(F, out, len(V))))
     return out
+
+
+def _close_t_junctions(V, F, flat) -> tuple[np.ndarray, int]:
+    """Faces ``F`` without the degenerate ones. A flat face (distinct corners on one line) fills a T-junction: its
+    middle corner m lies on its long edge (a, b); the other face on (a, b) is split at m into two, so that dropping
+    the flat face leaves no slit. Returns the faces and how many were split."""
+    bad = flat.copy()
+    bad |= (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 0] == F[:, 2])
+    keep = ~bad
+    extra, split = [], 0
+    if flat.any():
+        good = np.flatnonzero(keep)
+        keys = _edge_keys(F[good], len(V)).reshape(3, -1)  # [3, g]: edge c of good face t
+        lookup: dict = {}
+        for c in range(3):
+            for t, k in zip(good.tolist(), keys[c].tolist(), strict=True):
+                lookup.setdefault(k, []).append((t, c))
+        for f in np.flatnonzero(flat):
+            tri = F[f]
+            lengths = [np.linalg.norm(V[tri[(c + 1) % 3]] - V[tri[(c + 2) % 3]]) for c in range(3)]
+            c = int(np.argmax(lengths))  # corner c is the middle point, opposite the long edge
+            m, a, b = (int(x) for x in (tri[c], tri[(c + 1) % 3], tri[(c + 2) % 3]))
+            owners = [(t, e) for t, e in lookup.get(min(a, b) * len(V) + max(a, b), []) if keep[t]]
+            if len(owners) != 1:
+                continue
+            t, e = owners[0]
+            p, q, r = (int(x) for x in (F[t, e], F[t, (e + 1) % 3], F[t, (e + 2) % 3]))  # edge e runs p -> q
+            keep[t] = False
+            extra += [[p, m, r], [m, q, r]]
+            split += 1
+    out = F[keep]
+    if extra:
+        out = np.concatenate([out, np.asarray(extra, dtype=np.int64)])
+    return out, split
 
 
 def _weld(V, F, name, strict, is_stl, repairs) -> tuple[np.ndarray, np.ndarray]:

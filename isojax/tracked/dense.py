@@ -358,15 +358,16 @@ def fine_landmarks(geo_src, geo_tgt, fine) -> Landmarks:
 
 
 def refine_images(geo_tgt, lm: Landmarks, images: np.ndarray, matched: np.ndarray, *, rounds: int,
-                  scale: float) -> np.ndarray:
+                  scale: float, n_cand: int = 512) -> np.ndarray:
     """Up to ``rounds`` rounds of `refine_vertices` (each with fresh Dijkstra rows from the moved images) of the
-    landmarks' ``[n]`` target vertices ``images``; ``matched``: ``[P]`` which landmarks have an image. Stops early
-    when a round moves nothing. Returns the refined ``[n]`` images."""
+    landmarks' ``[n]`` target vertices ``images``; ``matched``: ``[P]`` which landmarks have an image; ``n_cand``:
+    `refine_vertices`' candidates. Stops early when a round moves nothing. Returns the refined ``[n]`` images."""
     ok = jnp.asarray(matched)
     W = anchor_weights(lm.D, ok, scale)
     img = np.asarray(images, dtype=np.int64)
     for _ in range(rounds):
-        new = np.asarray(refine_vertices(lm.target_rows(geo_tgt, img), lm.D, W, ok).img, np.int64)[: lm.n]
+        new = np.asarray(refine_vertices(lm.target_rows(geo_tgt, img), lm.D, W, ok, n_cand=n_cand).img,
+                         np.int64)[: lm.n]
         moved = np.where(matched[: lm.n], new, img)
         if np.array_equal(moved, img):
             break

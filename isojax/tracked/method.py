@@ -54,13 +54,17 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         spec_src, spec_tgt = spectrum(geo_src.mesh, opts.n_eigenpairs), spectrum(geo_tgt.mesh, opts.n_eigenpairs)
     lm = fine_landmarks(geo_src, geo_tgt, fine)
     matched = {int(h): np.pad(fine_hyp.perm[h] >= 0, (0, lm.size - lm.n)) for h in survivors}
+    n_src, n_tgt = geo_src.n_vertices, geo_tgt.n_vertices  # counts of target vertices scale with n_tgt / n_src
     with timer("vertex_refinement"):  # each survivor's fine matches moved to their best-fitting vertices
+        n_refine = opts.target_count(opts.refine_candidates, n_tgt, n_src)
         images = {h: refine_images(geo_tgt, lm, fine.b_tgt.base_idx[np.maximum(fine_hyp.perm[h], 0)], matched[h],
-                                   rounds=opts.refine_rounds, scale=opts.refine_scale * r) for h in matched}
+                                   rounds=opts.refine_rounds, scale=opts.refine_scale * r, n_cand=n_refine)
+                  for h in matched}
     with timer("dense"):  # trilateration from the refined matches, then ZoomOut near each image
         n_cand = candidate_count(lm.rows, fine.radius, geo_tgt.n_vertices, geo_src.n_vertices,
                                  factor=opts.candidate_factor)
-        zo = zoomout_inputs(spec_src, spec_tgt, geo_tgt.mesh.vertices, n_neighbors=opts.zoomout_neighbors,
+        zo = zoomout_inputs(spec_src, spec_tgt, geo_tgt.mesh.vertices,
+                            n_neighbors=opts.target_count(opts.zoomout_neighbors, n_tgt, n_src),
                             n_subsample=opts.zoomout_subsample, seed=seeds.subsample, dtype=dtype)
         maps = {h: dense_map(lm, lm.target_rows(geo_tgt, images[h]), matched[h], zo, k=opts.trilateration_k,
                              n_cand=n_cand, eps=opts.trilateration_eps * r, schedule=opts.zoomout) for h in matched}

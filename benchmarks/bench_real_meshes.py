@@ -1,0 +1,223 @@
+"""Real meshes as they come (issue 14): the defect battery, point clouds and different resolutions, each matched by
+the default method under the honest protocol (target shuffled and rigidly moved, bases sampled independently,
+r = 0.1, default settings), and scored densely against ground truth on the target's surface.
+
+    python benchmarks/bench_real_meshes.py defects       # each defect of isojax.eval.defects injected in the target
+    python benchmarks/bench_real_meshes.py points        # point cloud vs point cloud, mesh vs point cloud, mesh vs mesh
+    python benchmarks/bench_real_meshes.py resolution    # 5K source vs 3K (decimated) and 20K (remeshed) targets
+
+Dense error: mean over 1000 sampled source vertices of the geodesic distance on the target MESH from the true image
+to the image, in units of sqrt(target area) (a point cloud is scored on the mesh its points come from). Confused:
+D_ground at the bases above 2r. Needs the shared data set and the test extras (fast-simplification, pymeshlab).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import DATA  # noqa: E402
+
+import isojax  # noqa: E402
+from isojax.errors import IsojaxWarning  # noqa: E402
+from isojax.eval.defects import DEFECTS, inject  # noqa: E402
+from isojax.eval.groundtruth import VertexMap, load_vts_pair  # noqa: E402
+from isojax.eval.metrics import dense_errors  # noqa: E402
+from isojax.eval.protocol import shuffle_and_move  # noqa: E402
+from isojax.eval.scoring import score_result  # noqa: E402
+
+FAUST = DATA / "faust_5k_bcicp" / "vtx_5k"
+TOSCA = DATA / "tosca_isometric_5k_bcicp" / "vtx_5k"
+FAUST_PAIRS = [("tr_reg_000", "tr_reg_001"), ("tr_reg_002", "tr_reg_013"), ("tr_reg_004", "tr_reg_005"),
+               ("tr_reg_006", "tr_reg_017"), ("tr_reg_008", "tr_reg_009"), ("tr_reg_010", "tr_reg_015"),
+               ("tr_reg_012", "tr_reg_003"), ("tr_reg_014", "tr_reg_019")]
+TOSCA_PAIRS = [("cat0", "cat2"), ("dog0", "dog5"), ("centaur0", "centaur2"), ("wolf0", "wolf2"), ("cat1", "cat3"),
+               ("dog1", "dog3"), ("david0", "david1"), ("centaur1", "centaur4")]
+
+
+def arrays(path):
+    import trimesh
+
+    m = trimesh.load(path, process=False)
+    return np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+
+
+def truth(folder, a, b) -> VertexMap:
+    return load_vts_pair(folder / "corres" / f"{a}.vts", folder / "corres" / f"{b}.vts")
+
+
+def run(source, target, gt: VertexMap, seed: int, surface=None):
+    """Match ``source`` (a path or arrays) against ``target`` (arrays) under the honest protocol; score on
+    ``surface`` (the target's mesh arrays, default: the target itself). Returns (dense error, confused, seconds,
+    the repair warnings of the target)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", IsojaxWarning)
+        st = shuffle_and_move(target, seed=seed)
+    lines = [str(w.message) for w in caught if issubclass(w.category, IsojaxWarning)]
+    mesh_t = shuffle_and_move(surface, seed=seed).mesh if surface is not None else st.mesh
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IsojaxWarning)
+        src = isojax.load_mesh(source)
+        t = time.perf_counter()
+        r = isojax.match(src, st.mesh, isojax.MatchConfig(seed=seed))
+        seconds = time.perf_counter() - t
+    g = st.carry(gt)
+    geo_s, geo_t = isojax.MeshGeodesics(src), isojax.MeshGeodesics(mesh_t)
+    err = float(dense_errors(r.dense_map, geo_s, geo_t, g, sample=1000).mean())
+    confused = bool(score_result(r, geo_s, geo_t, g).ground_truth["confused"])
+    return err, confused, seconds, lines
+
+
+def defects() -> None:
+    """Each defect in the target of 4 pairs (seed 0); the hole also against the holed mesh repaired by hand (its
+    unreferenced vertices removed with trimesh)."""
+    import trimesh
+
+    pairs = [(FAUST, *FAUST_PAIRS[0]), (FAUST, *FAUST_PAIRS[1]), (TOSCA, *TOSCA_PAIRS[0]), (TOSCA, *TOSCA_PAIRS[1])]
+    table: dict = {}
+    for folder, a, b in pairs:
+        gt = truth(folder, a, b)
+        V, F = arrays(folder / f"{b}.off")
+        clean, _, _, _ = run(folder / f"{a}.off", (V, F), gt, 0)
+        table.setdefault("clean", []).append((clean, clean, clean, []))
+        for name in DEFECTS:
+            d = inject(V, F, name, seed=0)
+            err, _, _, lines = run(folder / f"{a}.off", (d.V, d.F), VertexMap(gt.src, d.truth[gt.tgt], "gt"), 0)
+            hand = clean
+            if name == "hole":  # by hand: the holed mesh without its unreferenced vertices (trimesh re-indexes)
+                t = trimesh.Trimesh(d.V, d.F, process=False)
+                used = np.unique(d.F)
+                t.remove_unreferenced_vertices()
+                new = np.full(len(d.V), -1)
+                new[used] = np.arange(len(used))
+                keep = new[gt.tgt] >= 0
+                hand, _, _, _ = run(folder / f"{a}.off", (np.asarray(t.vertices), np.asarray(t.faces)),
+                                    VertexMap(gt.src[keep], new[gt.tgt[keep]], "gt"), 0)
+            table.setdefault(name, []).append((clean, err, hand, lines))
+            print(f"  {a}->{b} {name}: dense {err:.4f} (clean {clean:.4f}, by hand {hand:.4f}); "
+                  f"{len(lines)} warning(s)", flush=True)
+    print("\n| defect | pairs | warnings (first pair) | dense error clean | defective | repaired by hand | "
+          "max abs(defective - by hand) |")
+    print("|---|---:|---|---:|---:|---:|---:|")
+    for name, rows in table.items():
+        c, e, h = (np.array([r[i] for r in rows]) for i in range(3))
+        lines = "<br>".join(rows[0][3]) or "none"
+        print(f"| {name} | {len(rows)} | {lines} | {c.mean():.4f} | {e.mean():.4f} | {h.mean():.4f} | "
+              f"{np.abs(e - h).max():.4f} |")
+
+
+def points(seeds=(0, 1, 2)) -> None:
+    """Point cloud vs point cloud on 8 FAUST and 8 TOSCA pairs x 3 seeds; mesh vs point cloud and mesh vs mesh on
+    the same pairs, seed 0."""
+    rows = []
+    for label, folder, pairs in (("FAUST", FAUST, FAUST_PAIRS), ("TOSCA", TOSCA, TOSCA_PAIRS)):
+        for a, b in pairs:
+            gt = truth(folder, a, b)
+            Va, Fa = arrays(folder / f"{a}.off")
+            Vb, Fb = arrays(folder / f"{b}.off")
+            for mode in ("mesh-mesh", "mesh-points", "points-points"):
+                for seed in seeds if mode == "points-points" else seeds[:1]:
+                    src = Va if mode == "points-points" else (Va, Fa)
+                    tgt = (Vb, Fb) if mode == "mesh-mesh" else Vb
+                    err, conf, secs, _ = run(src, tgt, gt, seed, surface=(Vb, Fb))
+                    rows.append((label, mode, err, conf, secs))
+                    print(f"  {label} {a}->{b} {mode} seed {seed}: dense {err:.4f}{' CONFUSED' if conf else ''} "
+                          f"({secs:.1f} s)", flush=True)
+    print("\n| dataset | source -> target | runs | dense error (sqrt area) | confused | s/pair |")
+    print("|---|---|---:|---:|---:|---:|")
+    for label in ("FAUST", "TOSCA", "both"):
+        for mode in ("mesh-mesh", "mesh-points", "points-points"):
+            sel = [r for r in rows if r[1] == mode and (label == "both" or r[0] == label)]
+            e = np.array([r[2] for r in sel])
+            print(f"| {label} | {mode} | {len(sel)} | {e.mean():.4f} | {sum(r[3] for r in sel)} | "
+                  f"{np.mean([r[4] for r in sel]):.1f} |")
+
+
+def _resampled(V, F, kind):
+    if kind == "3K (decimated)":
+        import fast_simplification
+
+        W, G = fast_simplification.simplify(V, F, target_reduction=0.4)
+    else:
+        import pymeshlab
+
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(V, F))
+        e = np.linalg.norm(V[F[:, 0]] - V[F[:, 1]], axis=1).mean()
+        ms.meshing_isotropic_explicit_remeshing(iterations=3, targetlen=pymeshlab.PureValue(e / 1.85))
+        m = ms.current_mesh()
+        W, G = m.vertex_matrix(), m.face_matrix()
+    return np.asarray(W, np.float64), np.asarray(G, np.int64)
+
+
+def resolution() -> None:
+    """5K source against its pair's target at 5K, 3K and 20K, with the counts of target vertices scaled (the
+    default) and fixed at their 5K values (what isojax did before)."""
+    from scipy.spatial import cKDTree
+
+    pairs = [(FAUST, *FAUST_PAIRS[0]), (FAUST, *FAUST_PAIRS[1]), (FAUST, *FAUST_PAIRS[5]),
+             (TOSCA, *TOSCA_PAIRS[0]), (TOSCA, *TOSCA_PAIRS[1]), (TOSCA, *TOSCA_PAIRS[2])]
+    table: dict = {}
+    for folder, a, b in pairs:
+        gt = truth(folder, a, b)
+        V, F = arrays(folder / f"{b}.off")
+        n_src = len(arrays(folder / f"{a}.off")[0])
+        same, _, secs, _ = run(folder / f"{a}.off", (V, F), gt, 0)
+        table.setdefault(("5K (same)", "-"), []).append((same, same, secs))
+        print(f"  {a}->{b} 5K: dense {same:.4f} ({secs:.1f} s)", flush=True)
+        for kind in ("3K (decimated)", "20K (remeshed)"):
+            W, G = _resampled(V, F, kind)
+            g = VertexMap(gt.src, cKDTree(W).query(V[gt.tgt])[1], "gt")
+            for counts in ("scaled", "fixed"):
+                ratio = len(W) / n_src
+                opts = isojax.TrackedOptions() if counts == "scaled" else isojax.TrackedOptions(
+                    zoomout_neighbors=max(1, round(128 / ratio)), refine_candidates=max(1, round(512 / ratio)))
+                err, _, secs, _ = _run_with(folder / f"{a}.off", (W, G), g, opts)
+                table.setdefault((f"{kind}, {len(W)} V", counts), []).append((err, same, secs))
+                print(f"  {a}->{b} {kind} ({len(W)} V) counts {counts}: dense {err:.4f} (5K {same:.4f}; "
+                      f"{secs:.1f} s)", flush=True)
+    print("\n| target | target counts | pairs | dense error | same-resolution dense error | mean difference | "
+          "s/pair |")
+    print("|---|---|---:|---:|---:|---:|---:|")
+    for (kind, counts), rows in table.items():
+        e, s, t = (np.array([r[i] for r in rows]) for i in range(3))
+        print(f"| {kind} | {counts} | {len(rows)} | {e.mean():.4f} | {s.mean():.4f} | {(e - s).mean():+.4f} | "
+              f"{t.mean():.1f} |")
+
+
+def _run_with(source, target, gt, opts):
+    st = shuffle_and_move(target, seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IsojaxWarning)
+        src = isojax.load_mesh(source)
+        t = time.perf_counter()
+        r = isojax.match(src, st.mesh, isojax.MatchConfig(tracked=opts))
+        seconds = time.perf_counter() - t
+    err = float(dense_errors(r.dense_map, isojax.MeshGeodesics(src), isojax.MeshGeodesics(st.mesh), st.carry(gt),
+                             sample=1000).mean())
+    return err, None, seconds, None
+
+
+def main() -> int:
+    if not DATA.is_dir():
+        print(f"{DATA} not found: this benchmark needs the shared data set", file=sys.stderr)
+        return 2
+    parts = {"defects": defects, "points": points, "resolution": resolution}
+    todo = sys.argv[1:] or list(parts)
+    for p in todo:
+        if p not in parts:
+            print(f"unknown part {p!r}; choose from {', '.join(parts)}", file=sys.stderr)
+            return 2
+    for p in todo:
+        print(f"## {p}", flush=True)
+        parts[p]()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
