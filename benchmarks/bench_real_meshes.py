@@ -51,10 +51,10 @@ def truth(folder, a, b) -> VertexMap:
     return load_vts_pair(folder / "corres" / f"{a}.vts", folder / "corres" / f"{b}.vts")
 
 
-def run(source, target, gt: VertexMap, seed: int, surface=None):
-    """Match ``source`` (a path or arrays) against ``target`` (arrays) under the honest protocol; score on
-    ``surface`` (the target's mesh arrays, default: the target itself). Returns (dense error, confused, seconds,
-    the repair warnings of the target)."""
+def run(source, target, gt: VertexMap, seed: int, surface=None, opts=None):
+    """Match ``source`` (a path or arrays) against ``target`` (arrays) under the honest protocol, with tracked
+    options ``opts`` (default: the defaults); score on ``surface`` (the target's mesh arrays, default: the target
+    itself). Returns (dense error, confused, seconds, the repair warnings of the target)."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", IsojaxWarning)
         st = shuffle_and_move(target, seed=seed)
@@ -64,7 +64,7 @@ def run(source, target, gt: VertexMap, seed: int, surface=None):
         warnings.simplefilter("ignore", IsojaxWarning)
         src = isojax.load_mesh(source)
         t = time.perf_counter()
-        r = isojax.match(src, st.mesh, isojax.MatchConfig(seed=seed))
+        r = isojax.match(src, st.mesh, isojax.MatchConfig(seed=seed, tracked=opts or isojax.TrackedOptions()))
         seconds = time.perf_counter() - t
     g = st.carry(gt)
     geo_s, geo_t = isojax.MeshGeodesics(src), isojax.MeshGeodesics(mesh_t)
@@ -74,11 +74,11 @@ def run(source, target, gt: VertexMap, seed: int, surface=None):
 
 
 def defects() -> None:
-    """Each defect in the target of 4 pairs (seed 0); the hole also against the holed mesh repaired by hand (its
-    unreferenced vertices removed with trimesh)."""
+    """Each defect in the target of a FAUST and a TOSCA pair (seed 0); the hole also against the holed mesh repaired
+    by hand (its unreferenced vertices removed with trimesh)."""
     import trimesh
 
-    pairs = [(FAUST, *FAUST_PAIRS[0]), (FAUST, *FAUST_PAIRS[1]), (TOSCA, *TOSCA_PAIRS[0]), (TOSCA, *TOSCA_PAIRS[1])]
+    pairs = [(FAUST, *FAUST_PAIRS[0]), (TOSCA, *TOSCA_PAIRS[1])]
     table: dict = {}
     for folder, a, b in pairs:
         gt = truth(folder, a, b)
@@ -112,8 +112,8 @@ def defects() -> None:
 
 
 def points(seeds=(0, 1, 2)) -> None:
-    """Point cloud vs point cloud on 8 FAUST and 8 TOSCA pairs x 3 seeds; mesh vs point cloud and mesh vs mesh on
-    the same pairs, seed 0."""
+    """Point cloud vs point cloud on 8 FAUST and 8 TOSCA pairs x 3 seeds (48 runs); mesh vs point cloud and mesh vs
+    mesh on the same pairs, seed 0."""
     rows = []
     for label, folder, pairs in (("FAUST", FAUST, FAUST_PAIRS), ("TOSCA", TOSCA, TOSCA_PAIRS)):
         for a, b in pairs:
@@ -160,8 +160,7 @@ def resolution() -> None:
     default) and fixed at their 5K values (what isojax did before)."""
     from scipy.spatial import cKDTree
 
-    pairs = [(FAUST, *FAUST_PAIRS[0]), (FAUST, *FAUST_PAIRS[1]), (FAUST, *FAUST_PAIRS[5]),
-             (TOSCA, *TOSCA_PAIRS[0]), (TOSCA, *TOSCA_PAIRS[1]), (TOSCA, *TOSCA_PAIRS[2])]
+    pairs = [(FAUST, *FAUST_PAIRS[0]), (FAUST, *FAUST_PAIRS[5]), (TOSCA, *TOSCA_PAIRS[1]), (TOSCA, *TOSCA_PAIRS[2])]
     table: dict = {}
     for folder, a, b in pairs:
         gt = truth(folder, a, b)
@@ -177,7 +176,7 @@ def resolution() -> None:
                 ratio = len(W) / n_src
                 opts = isojax.TrackedOptions() if counts == "scaled" else isojax.TrackedOptions(
                     zoomout_neighbors=max(1, round(128 / ratio)), refine_candidates=max(1, round(512 / ratio)))
-                err, _, secs, _ = _run_with(folder / f"{a}.off", (W, G), g, opts)
+                err, _, secs, _ = run(folder / f"{a}.off", (W, G), g, 0, opts=opts)
                 table.setdefault((f"{kind}, {len(W)} V", counts), []).append((err, same, secs))
                 print(f"  {a}->{b} {kind} ({len(W)} V) counts {counts}: dense {err:.4f} (5K {same:.4f}; "
                       f"{secs:.1f} s)", flush=True)
@@ -188,19 +187,6 @@ def resolution() -> None:
         e, s, t = (np.array([r[i] for r in rows]) for i in range(3))
         print(f"| {kind} | {counts} | {len(rows)} | {e.mean():.4f} | {s.mean():.4f} | {(e - s).mean():+.4f} | "
               f"{t.mean():.1f} |")
-
-
-def _run_with(source, target, gt, opts):
-    st = shuffle_and_move(target, seed=0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", IsojaxWarning)
-        src = isojax.load_mesh(source)
-        t = time.perf_counter()
-        r = isojax.match(src, st.mesh, isojax.MatchConfig(tracked=opts))
-        seconds = time.perf_counter() - t
-    err = float(dense_errors(r.dense_map, isojax.MeshGeodesics(src), isojax.MeshGeodesics(st.mesh), st.carry(gt),
-                             sample=1000).mean())
-    return err, None, seconds, None
 
 
 def main() -> int:

@@ -289,3 +289,23 @@ def test_resume_refuses_another_runs_records(tmp_path, capsys):
     assert main(run) == 0
     assert main(run + ["--seed", "3", "--resume"]) == 2
     assert "written by another run" in capsys.readouterr().err
+
+
+def test_evaluate_lists_the_repairs_in_the_summary(tmp_path, capsys):
+    """Meshes with a defect (here: each pose with a vertex no face uses) are repaired, matched and scored, and
+    summary.md lists what was repaired in which file."""
+    seq = tmp_path / "poses"
+    for p in _poses(seq, n=2):
+        m = trimesh.load(p, process=False)
+        _write_off(p, np.vstack([m.vertices, [[9.0, 9.0, 9.0]]]), m.faces)
+    out = tmp_path / "report"
+    code = main(["evaluate", str(seq), "-o", str(out), "--pairs", "all", "--radius", "0.15", "--preset", "paper",
+                 "--no-cache"])
+    captured = capsys.readouterr()
+    assert code == 0 and "Traceback" not in captured.err
+    rows = [json.loads(line) for line in (out / "pairs.jsonl").read_text().splitlines()]
+    assert {r["pair"] for r in rows} == {"p0-p0", "p0-p1", "p1-p0", "p1-p1"}
+    summary = (out / "summary.md").read_text()
+    assert "## Repairs (2)" in summary
+    for name in ("p0.off", "p1.off"):
+        assert f"poses/{name} | 1 unreferenced vertices (used by no face)" in summary

@@ -198,7 +198,11 @@ def _vertices_faces(mesh, name: str) -> tuple[np.ndarray, np.ndarray]:
         raise ConfigError(
             f"{name}: expected an isojax Mesh, a MeshGeodesics or (V, F) arrays, got {type(mesh).__name__}"
         )
-    return np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64)
+    F = np.asarray(F, dtype=np.int64)
+    if F.size == 0:
+        raise ConfigError(f"{getattr(mesh, 'name', name)}: a point cloud; pyFM's ZoomOut needs a triangle mesh (leave "
+                          "out the zoomout peers for point clouds)")
+    return np.asarray(V, dtype=np.float64), F
 
 
 def _farthest_points(V: np.ndarray, size: int) -> np.ndarray:

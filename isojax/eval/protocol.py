@@ -7,7 +7,6 @@ ground-truth map is permuted with the vertices so scores stay exact. `PROTOCOLS`
 
 from __future__ import annotations
 
-import dataclasses
 import warnings
 import zlib
 from pathlib import Path
@@ -78,7 +77,7 @@ def shuffle_and_move(target, *, seed: int = 0, shuffle: bool = True, move: bool 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", IsojaxWarning)
         mesh = load_mesh(V if points else (V, inv[np.asarray(F, dtype=np.int64)]), name=name)
-    return ShuffledTarget(dataclasses.replace(mesh, repairs=original.repairs), order, R, t)
+    return ShuffledTarget(mesh.replace(repairs=original.repairs), order, R, t)
 
 
 class ShapeCache:

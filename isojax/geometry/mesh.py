@@ -205,6 +205,15 @@ class Mesh:
                             "vertices on the part that is matched")
         return out
 
+    def replace(self, **changes) -> Mesh:
+        """A copy with some fields changed (``name``, ``repairs``); the arrays and what was computed from them (the
+        edges, a point cloud's geometry) are shared."""
+        new = dataclasses.replace(self, **changes)
+        for key in ("_edges_and_counts", "cloud"):
+            if key in self.__dict__:
+                new.__dict__[key] = self.__dict__[key]
+        return new
+
     def to_trimesh(self) -> trimesh.Trimesh | trimesh.PointCloud:
         """A ``trimesh.Trimesh`` of copies of the arrays, built with ``process=False`` so the vertex order is kept (a
         ``trimesh.PointCloud`` for a point cloud)."""
@@ -298,7 +307,7 @@ def load_mesh(
       MeshError: refusals 2-5, or with ``strict`` a defect.
     """
     if isinstance(source, Mesh):
-        return source if name is None or name == source.name else dataclasses.replace(source, name=name)
+        return source if name is None or name == source.name else source.replace(name=name)
     label, V, F = _arrays(source, name)
     is_stl = isinstance(source, (str, os.PathLike)) and Path(source).suffix.lower() == ".stl"
     mesh = _validate(V, F, label, strict=strict, largest_component=largest_component,
