@@ -113,14 +113,14 @@ def defects() -> None:
 
 def points(seeds=(0, 1, 2)) -> None:
     """Point cloud vs point cloud on 8 FAUST and 8 TOSCA pairs x 3 seeds (48 runs); mesh vs point cloud and mesh vs
-    mesh on the same pairs, seed 0."""
+    mesh on the first 4 pairs of each, seed 0 (for time)."""
     rows = []
     for label, folder, pairs in (("FAUST", FAUST, FAUST_PAIRS), ("TOSCA", TOSCA, TOSCA_PAIRS)):
-        for a, b in pairs:
+        for i, (a, b) in enumerate(pairs):
             gt = truth(folder, a, b)
             Va, Fa = arrays(folder / f"{a}.off")
             Vb, Fb = arrays(folder / f"{b}.off")
-            for mode in ("mesh-mesh", "mesh-points", "points-points"):
+            for mode in ("mesh-mesh", "mesh-points", "points-points") if i < 4 else ("points-points",):
                 for seed in seeds if mode == "points-points" else seeds[:1]:
                     src = Va if mode == "points-points" else (Va, Fa)
                     tgt = (Vb, Fb) if mode == "mesh-mesh" else Vb
@@ -156,8 +156,9 @@ def _resampled(V, F, kind):
 
 
 def resolution() -> None:
-    """5K source against its pair's target at 5K, 3K and 20K, with the counts of target vertices scaled (the
-    default) and fixed at their 5K values (what isojax did before)."""
+    """5K source against its pair's target at 5K, 3K and about 20K (remeshed to half the mean edge length: 13K-20K
+    vertices, printed per run), with the counts of target vertices scaled (the default) and fixed at their 5K values
+    (what isojax did before)."""
     from scipy.spatial import cKDTree
 
     pairs = [(FAUST, *FAUST_PAIRS[0]), (FAUST, *FAUST_PAIRS[5]), (TOSCA, *TOSCA_PAIRS[1]), (TOSCA, *TOSCA_PAIRS[2])]
@@ -177,7 +178,7 @@ def resolution() -> None:
                 opts = isojax.TrackedOptions() if counts == "scaled" else isojax.TrackedOptions(
                     zoomout_neighbors=max(1, round(128 / ratio)), refine_candidates=max(1, round(512 / ratio)))
                 err, _, secs, _ = run(folder / f"{a}.off", (W, G), g, 0, opts=opts)
-                table.setdefault((f"{kind}, {len(W)} V", counts), []).append((err, same, secs))
+                table.setdefault((kind, counts), []).append((err, same, secs))
                 print(f"  {a}->{b} {kind} ({len(W)} V) counts {counts}: dense {err:.4f} (5K {same:.4f}; "
                       f"{secs:.1f} s)", flush=True)
     print("\n| target | target counts | pairs | dense error | same-resolution dense error | mean difference | "

@@ -16,7 +16,7 @@ from .config import MatchConfig
 from .errors import ConfigError
 from .eval.scoring import score_result
 from .geometry.geodesics import MeshGeodesics
-from .geometry.mesh import load_mesh
+from .geometry.mesh import as_point_cloud, load_mesh
 from .geometry.sampling import given_bases, sample_pair
 from .paper import method as paper
 from .result import MatchResult
@@ -75,18 +75,21 @@ def prepare(source, target, config: MatchConfig = MatchConfig(), *, workers: int
       config: its `MatchConfig.load_options` (``strict``, ...) apply to the loading.
       workers: Dijkstra worker processes for each new `MeshGeodesics` (see there; default none).
 
+    A mesh paired with a point cloud is matched as the point cloud of its vertices (`as_point_cloud`, in its own
+    file order): geodesics on a mesh's edges and on a cloud's graph differ by about 1% of the diameter (0.0108 on
+    FAUST's tr_reg_003 at its bases), enough to confuse whole bodies: the first two FAUST pairs of
+    ``benchmarks/bench_real_meshes.py points`` matched with the mesh's own geodesics were both confused.
+
     Returns:
       ``(geo_src, geo_tgt)``, `MeshGeodesics` (given ones are passed through).
     """
     _check_config(config)
-
-    def geodesics(x):
-        if isinstance(x, MeshGeodesics):
-            return x
-        mesh = load_mesh(x, **config.load_options())
-        return MeshGeodesics(mesh, workers=workers)
-
-    return geodesics(source), geodesics(target)
+    meshes = [x.mesh if isinstance(x, MeshGeodesics) else load_mesh(x, **config.load_options())
+              for x in (source, target)]
+    if meshes[0].is_point_cloud != meshes[1].is_point_cloud:
+        meshes = [as_point_cloud(m) for m in meshes]
+    return tuple(x if isinstance(x, MeshGeodesics) and x.mesh is m else MeshGeodesics(m, workers=workers)
+                 for x, m in zip((source, target), meshes, strict=True))
 
 
 def _check_config(config) -> None:

@@ -23,7 +23,7 @@ import trimesh
 from ..errors import IsojaxWarning, MeshError, MeshFileError
 from .repair import Repair, examples, face_areas, repair_surface, unique_edges
 
-__all__ = ["Mesh", "load_mesh", "read_arrays", "edge_graph", "inverse_permutation"]
+__all__ = ["Mesh", "load_mesh", "read_arrays", "as_point_cloud", "edge_graph", "inverse_permutation"]
 
 _HINT_CONVERT = "check that it is a valid OFF, PLY, OBJ or STL triangle mesh (e.g. open it in MeshLab and re-export it)"
 _HINT_OFF = "fix the file or re-export it (e.g. open it in MeshLab and save it as OFF)"
@@ -315,6 +315,23 @@ def load_mesh(
     for r in mesh.repairs:
         warnings.warn(IsojaxWarning(r.message(label)), stacklevel=2)
     return mesh
+
+
+def as_point_cloud(mesh: Mesh) -> Mesh:
+    """A mesh's vertices as a point cloud (`load_mesh`'s point-cloud path), still in the mesh's file order: the same
+    ``n_input_vertices``, every file vertex matched as the point its vertex became, the mesh's repairs kept (and any
+    coincident vertices merged, silently: the mesh's own repairs are what its file needed)."""
+    if mesh.is_point_cloud:
+        return mesh
+    cloud = _point_cloud(mesh.vertices, mesh.name, strict=False, largest_component=True)
+    ok = mesh.file_vertex >= 0
+    file_vertex = np.full(mesh.n_input_vertices, -1, dtype=np.int64)
+    file_vertex[ok] = cloud.file_vertex[mesh.file_vertex[ok]]
+    out = Mesh(vertices=cloud.vertices, faces=cloud.faces, name=mesh.name,
+               vertex_index=_readonly(mesh.vertex_index[cloud.vertex_index]), n_input_vertices=mesh.n_input_vertices,
+               file_vertex=_readonly(file_vertex), repairs=mesh.repairs)
+    out.__dict__["cloud"] = cloud.cloud
+    return out
 
 
 def read_arrays(source, *, name: str | None = None) -> tuple[str, np.ndarray, np.ndarray | None]:
