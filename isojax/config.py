@@ -224,7 +224,11 @@ class ChoiceWeights:
 @dataclasses.dataclass(frozen=True)
 class TrackedOptions:
     """The knobs of the tracked (default) method, `isojax.tracked`. Lengths are in units of the coarse patch radius
-    r unless they say otherwise; counts of vertices are counts of the source mesh's vertices.
+    r unless they say otherwise. Counts of vertices are counts at the source mesh's resolution: the counts of TARGET
+    vertices searched around an image (``refine_candidates``, ``zoomout_neighbors``) are scaled by
+    n_target / n_source (`target_count`), so that they cover the same part of the surface when the target is finer
+    or coarser than the source; the counts of source vertices sampled for a statistic (``zoomout_subsample``,
+    ``probes``) are sample sizes and do not scale (docs/results.md, "Different resolutions").
 
     Attributes:
       hypotheses: M, the candidate maps built at the coarse level (the lowest-L sign patterns; min(M, 2^k) of them).
@@ -237,6 +241,7 @@ class TrackedOptions:
       same_factor: two hypotheses whose fine images lie within this many fine radii (r / 2) of each other on average
         are one.
       refine_scale: anchor weights exp(-d / (refine_scale r)) of the vertex refinement.
+      refine_candidates: target vertices (geodesically nearest the current image) the refinement tries per image.
       trilateration_k: landmarks per vertex in the trilateration; trilateration_eps: its weights' offset (r).
       candidate_factor: trilateration candidates: the target vertices within about this many fine radii.
       n_eigenpairs: Laplace-Beltrami eigenpairs of each shape.
@@ -260,6 +265,7 @@ class TrackedOptions:
     min_orientation: float = 0.5
     same_factor: float = 0.25
     refine_scale: float = 1.5
+    refine_candidates: int = 512
     trilateration_k: int = 12
     trilateration_eps: float = 0.2
     candidate_factor: float = 1.5
@@ -290,6 +296,14 @@ class TrackedOptions:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
+    @staticmethod
+    def target_count(count: int, n_target: int, n_source: int, *, step: int = 8) -> int:
+        """A count of target vertices given at the source's resolution (``refine_candidates``,
+        ``zoomout_neighbors``), scaled by ``n_target / n_source`` and rounded to a multiple of ``step`` (pairs of
+        similar sizes share compiled kernels; a same-resolution pair keeps the count), at most ``n_target``."""
+        scaled = count * n_target / max(n_source, 1)
+        return int(min(max(step, step * round(scaled / step)), n_target))
+
 
 _TRACKED_RULES = {
     "hypotheses": _int(1, why="how many candidate maps the tracked method builds (default 16, at most 2^k)"),
@@ -300,6 +314,7 @@ _TRACKED_RULES = {
     "min_orientation": _real(0.0, 1.0, why="an orientation agreement (default 0.5)"),
     "same_factor": _real(0.0, why="a distance in units of the fine radius (default 0.25)"),
     "refine_scale": _real(0.0, lo_open=True, why="a distance in units of r (default 1.5)"),
+    "refine_candidates": _int(1, why="target vertices tried per image (default 512)"),
     "trilateration_k": _int(1, why="landmarks per vertex (default 12)"),
     "trilateration_eps": _real(0.0, lo_open=True, why="a distance in units of r (default 0.2)"),
     "candidate_factor": _real(0.0, lo_open=True, why="a multiple of the fine radius (default 1.5)"),
@@ -378,8 +393,13 @@ class MatchConfig:
       max_sweeps: cap on greedy sweeps (rounds in batched mode). The paper never needed more than 7.
       tol: a move is accepted only if it lowers v_iso by more than this (normalised distance units).
       sign_chunk: sign patterns scored at once; bounds the memory of the sign-flip search (chunk x n x m floats).
-      largest_component: keep the largest connected component of a mesh instead of rejecting it.
-      allow_nonmanifold: proceed (with a warning) on meshes with non-manifold edges.
+      strict: refuse a mesh with any defect (non-manifold edges or vertices, unreferenced or duplicate vertices,
+        degenerate faces, inconsistent winding, several components) instead of repairing it with a warning
+        (`isojax.load_mesh`); isojax's behaviour before 0.3.
+      largest_component: with ``strict``, keep the largest connected component instead of refusing the mesh (the
+        default repair does so anyway).
+      allow_nonmanifold: with ``strict``, proceed (with a warning) on meshes with non-manifold edges (the default
+        repair drops the faces that make them so).
     """
 
     method: Method = "tracked"
@@ -404,6 +424,7 @@ class MatchConfig:
     max_sweeps: int = 20
     tol: float = 1e-7
     sign_chunk: int = 8
+    strict: bool = False
     largest_component: bool = False
     allow_nonmanifold: bool = False
 
@@ -427,6 +448,12 @@ class MatchConfig:
         elif self.tracked != TrackedOptions():
             raise ConfigError("tracked=TrackedOptions(...): options of the tracked method, which MatchConfig.paper() "
                               "does not run; leave them out, or drop method='paper'")
+
+    def load_options(self) -> dict:
+        """The keyword arguments of `isojax.load_mesh` this config asks for (``strict``, ``largest_component``,
+        ``allow_nonmanifold``)."""
+        return dict(strict=self.strict, largest_component=self.largest_component,
+                    allow_nonmanifold=self.allow_nonmanifold)
 
     def replace(self, **changes) -> MatchConfig:
         """A copy with some fields changed (validated again)."""
@@ -467,13 +494,23 @@ class MatchConfig:
         return cls(**{"method": "paper", **changes})
 
     def to_dict(self) -> dict:
-        """Every option as plain JSON values (what a report's ``config`` holds); `from_dict` reads it back."""
-        return dataclasses.asdict(self)
+        """Every option as plain JSON values (what a report's ``config`` holds: tuples as lists); `from_dict` reads it
+        back."""
+        return _plain(dataclasses.asdict(self))
 
     @classmethod
     def from_dict(cls, d: dict) -> MatchConfig:
         """The `MatchConfig` of a report's ``config`` (`to_dict`), validated like any other."""
         return cls(**d)
+
+
+def _plain(x):
+    """``x`` with every tuple a list, recursively (what JSON gives back)."""
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
 
 
 _RULES = {
@@ -505,6 +542,7 @@ _RULES = {
                        "needed more than 7)"),
     "tol": _real(0.0, why="the least v_iso gain a greedy move needs (default 1e-7)"),
     "sign_chunk": _int(1, why="how many sign patterns are scored at once (default 8)"),
+    "strict": _flag,
     "largest_component": _flag,
     "allow_nonmanifold": _flag,
 }

@@ -16,13 +16,13 @@ from .config import MatchConfig
 from .errors import ConfigError
 from .eval.scoring import score_result
 from .geometry.geodesics import MeshGeodesics
-from .geometry.mesh import load_mesh
+from .geometry.mesh import as_point_cloud, load_mesh
 from .geometry.sampling import given_bases, sample_pair
 from .paper import method as paper
 from .result import MatchResult
 from .tracked import method as tracked
 
-__all__ = ["match", "prepare", "METHODS"]
+__all__ = ["match", "prepare", "with_repairs", "METHODS"]
 
 #: ``config.method`` -> ``run(geo_src, geo_tgt, b_src, b_tgt, config, timer) -> MatchResult``.
 METHODS = {"tracked": tracked.run, "paper": paper.run}
@@ -53,11 +53,18 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
     with timer("sampling"):  # Sec. 3
         b_src, b_tgt = sample_pair(geo_src, geo_tgt, config) if bases is None else \
             given_bases(geo_src, geo_tgt, bases, config)
-    result = METHODS[config.method](geo_src, geo_tgt, b_src, b_tgt, config, timer)
+    result = with_repairs(METHODS[config.method](geo_src, geo_tgt, b_src, b_tgt, config, timer), geo_src, geo_tgt)
     if ground_truth is not None:
         with timer("ground_truth"):
             result = score_result(result, geo_src, geo_tgt, ground_truth)
     return dataclasses.replace(result, timings=timer.totals())
+
+
+def with_repairs(result: MatchResult, geo_src, geo_tgt) -> MatchResult:
+    """``result`` with `MatchResult.repairs`: what the loader repaired in each shape (`isojax.load_mesh`)."""
+    repairs = [dict(mesh=role, file=geo.mesh.name, **r.to_dict())
+               for role, geo in (("source", geo_src), ("target", geo_tgt)) for r in geo.mesh.repairs]
+    return dataclasses.replace(result, repairs=repairs)
 
 
 def prepare(source, target, config: MatchConfig = MatchConfig(), *, workers: int | None = None):
@@ -65,21 +72,24 @@ def prepare(source, target, config: MatchConfig = MatchConfig(), *, workers: int
 
     Args:
       source, target: anything `match` takes.
-      config: its ``largest_component`` and ``allow_nonmanifold`` apply to the loading.
+      config: its `MatchConfig.load_options` (``strict``, ...) apply to the loading.
       workers: Dijkstra worker processes for each new `MeshGeodesics` (see there; default none).
+
+    A mesh paired with a point cloud is matched as the point cloud of its vertices (`as_point_cloud`, in its own
+    file order): geodesics on a mesh's edges and on a cloud's graph differ by about 1% of the diameter (0.0108 on
+    FAUST's tr_reg_003 at its bases), enough to confuse whole bodies: the first two FAUST pairs of
+    ``benchmarks/bench_real_meshes.py points`` matched with the mesh's own geodesics were both confused.
 
     Returns:
       ``(geo_src, geo_tgt)``, `MeshGeodesics` (given ones are passed through).
     """
     _check_config(config)
-
-    def geodesics(x):
-        if isinstance(x, MeshGeodesics):
-            return x
-        mesh = load_mesh(x, largest_component=config.largest_component, allow_nonmanifold=config.allow_nonmanifold)
-        return MeshGeodesics(mesh, workers=workers)
-
-    return geodesics(source), geodesics(target)
+    meshes = [x.mesh if isinstance(x, MeshGeodesics) else load_mesh(x, **config.load_options())
+              for x in (source, target)]
+    if meshes[0].is_point_cloud != meshes[1].is_point_cloud:
+        meshes = [as_point_cloud(m) for m in meshes]
+    return tuple(x if isinstance(x, MeshGeodesics) and x.mesh is m else MeshGeodesics(m, workers=workers)
+                 for x, m in zip((source, target), meshes, strict=True))
 
 
 def _check_config(config) -> None:

@@ -42,6 +42,7 @@ BAD = {
     "sign_chunk": [0, 8.0],
     "largest_component": ["no", "yes", 1, 0, None],
     "allow_nonmanifold": ["False", 1],
+    "strict": ["yes", 0, None],
     "soft": ["on", True, None, "Refine"],
 }
 
@@ -56,6 +57,7 @@ BAD_TRACKED = {
     "min_orientation": [-0.1, 1.5, NAN],
     "same_factor": [-1.0, INF],
     "refine_scale": [0.0, -1.0, NAN],
+    "refine_candidates": [0, 2.5],
     "trilateration_k": [0, 1.5],
     "trilateration_eps": [0.0, INF],
     "candidate_factor": [0.0, "1"],

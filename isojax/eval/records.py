@@ -83,6 +83,10 @@ def records(pair: Pair, geo_src, geo_tgt, moved, results: dict, config: MatchCon
                                    gt, gt_sym, res.dense_map, method=method, seconds=res.timings.get("total", 0.0),
                                    **{k: res.tracked.choice[k] for k in ("winner", "runner_up", "margin")}))
     rows.append(_row(base, ctx, oracle_perm(ctx.G), method="ground-truth map", seconds=0.0))
+    repairs = [dict(mesh=role, file=str(path), **r.to_dict()) for role, geo, path in
+               (("source", geo_src, pair.source), ("target", geo_tgt, pair.target)) for r in geo.mesh.repairs]
+    if repairs:
+        rows[0]["repairs"] = repairs
     for name in peers:
         from .peers import run_peer
 
@@ -90,9 +94,7 @@ def records(pair: Pair, geo_src, geo_tgt, moved, results: dict, config: MatchCon
                       base_idx_src=base_idx_src, base_idx_tgt=base_idx_tgt,
                       tgt_rows=geo_tgt.normalized_rows(base_idx_tgt))
         if "dense" in pr.info:  # a dense method: scored at its own images (not snapped) and densely, as isojax's
-            dense = np.full(geo_src.mesh.n_input_vertices, -1, dtype=np.int64)
-            dense[geo_src.mesh.to_file_index(np.arange(geo_src.n_vertices))] = \
-                geo_tgt.mesh.to_file_index(pr.info["dense"])
+            dense = geo_src.mesh.to_file_order(geo_tgt.mesh.to_file_index(pr.info["dense"]))
             rows.append(_vertex_row(base, ctx, geo_src, geo_tgt, base_idx_src, pr.info["images"], gt, gt_sym, dense,
                                     method=name,
                                     seconds=pr.seconds))
