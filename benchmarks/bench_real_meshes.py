@@ -5,6 +5,7 @@ r = 0.1, default settings), and scored densely against ground truth on the targe
     python benchmarks/bench_real_meshes.py defects       # each defect of isojax.eval.defects injected in the target
     python benchmarks/bench_real_meshes.py points        # point cloud vs point cloud, mesh vs point cloud, mesh vs mesh
     python benchmarks/bench_real_meshes.py resolution    # 5K source vs 3K (decimated) and 20K (remeshed) targets
+    python benchmarks/bench_real_meshes.py shortcuts     # a point cloud's graph geodesics against its mesh's
 
 Dense error: mean over 1000 sampled source vertices of the geodesic distance on the target MESH from the true image
 to the image, in units of sqrt(target area) (a point cloud is scored on the mesh its points come from). Confused:
@@ -190,11 +191,50 @@ def resolution() -> None:
               f"{t.mean():.1f} |")
 
 
+def shortcuts(names=("tr_reg_001", "tr_reg_009", "tr_reg_002", "tr_reg_013", "tr_reg_003", "tr_reg_017",
+                      "david1", "cat2")) -> None:
+    """Where a point cloud's graph takes short cuts: Dijkstra from 60 random points on the cloud's graph against the
+    same rows on the mesh the points come from, over pairs at least 5% of the diameter apart. Rows: the graph as
+    built (its edges between points whose estimated normals face each other dropped), and the same graph with the
+    mesh's own vertex normals in that test instead (what better normals would give; unreachable pairs counted)."""
+    import scipy.sparse as sp
+    from scipy.sparse import csgraph
+
+    from isojax.geometry import pointcloud
+    from isojax.geometry.orientation import vertex_normals
+
+    print("| shape | normals in the edge test | edges | pairs > 10% short | pairs > 30% short | unreachable |")
+    print("|---|---|---:|---:|---:|---:|")
+    for name in names:
+        folder = FAUST if name.startswith("tr_reg") else TOSCA
+        V, F = arrays(folder / f"{name}.off")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", IsojaxWarning)
+            cloud = isojax.load_mesh(V, name=name)
+        geo_m = isojax.MeshGeodesics(isojax.load_mesh((V, F), name=name))
+        fi = cloud.to_file_index(np.arange(cloud.n_vertices))
+        src = np.random.default_rng(0).choice(cloud.n_vertices, 60, replace=False)
+        Rm = geo_m.rows(fi[src])[:, fi]  # absolute distances, as Dijkstra below
+        far = Rm > 0.05 * geo_m.diameter
+        built = cloud.cloud.edges
+        all_edges = pointcloud.graph_edges(cloud.cloud.L, cloud.vertices)
+        N = vertex_normals(V, F)[fi]
+        true = all_edges[np.einsum("ij,ij->i", N[all_edges[:, 0]], N[all_edges[:, 1]]) > pointcloud.MIN_NORMAL_DOT]
+        for label, edges in (("estimated (as built)", built), ("the mesh's", true)):
+            w = np.linalg.norm(cloud.vertices[edges[:, 0]] - cloud.vertices[edges[:, 1]], axis=1)
+            G = sp.coo_matrix((w, (edges[:, 0], edges[:, 1])), shape=(cloud.n_vertices,) * 2).tocsr()
+            Rp = csgraph.dijkstra(G, directed=False, indices=src)
+            ok = far & np.isfinite(Rp)
+            rel = (Rp[ok] - Rm[ok]) / Rm[ok]
+            print(f"| {name} | {label} | {len(edges)} | {np.mean(rel < -0.1):.2%} | {np.mean(rel < -0.3):.2%} | "
+                  f"{np.mean(~np.isfinite(Rp[far])):.2%} |", flush=True)
+
+
 def main() -> int:
     if not DATA.is_dir():
         print(f"{DATA} not found: this benchmark needs the shared data set", file=sys.stderr)
         return 2
-    parts = {"defects": defects, "points": points, "resolution": resolution}
+    parts = {"defects": defects, "points": points, "resolution": resolution, "shortcuts": shortcuts}
     todo = sys.argv[1:] or list(parts)
     for p in todo:
         if p not in parts:

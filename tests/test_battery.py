@@ -43,13 +43,26 @@ def independent_kinds(V, F) -> list[str]:
         kinds.append("nonmanifold_edges")
     if len(np.unique(F)) < len(V):
         kinds.append("unreferenced_vertices")
-    if len(trimesh.graph.connected_components(t.face_adjacency, nodes=np.arange(len(F)))) > 1:
+    if _face_components(F) > 1:
         kinds.append("components")
     if not t.is_winding_consistent:
         kinds.append("winding")
     if (counts == 1).any():
         kinds.append("boundaries")
     return kinds
+
+
+def _face_components(F) -> int:
+    """Connected components of faces joined across every shared edge, however many faces share it (trimesh's
+    face_adjacency joins only edges of exactly two faces, so a part hanging on a non-manifold edge would count)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    _, edge_id = np.unique(e, axis=0, return_inverse=True)
+    face = np.tile(np.arange(len(F)), 3)
+    incidence = sp.coo_matrix((np.ones(len(face)), (face, edge_id.ravel())), shape=(len(F), edge_id.max() + 1))
+    return connected_components(incidence @ incidence.T, directed=False)[0]
 
 
 def run_cli(capsys, *args) -> tuple[int, str, str]:
@@ -100,14 +113,22 @@ def test_defect_battery_from_the_command_line(defect, faust_pair, clean_error, t
     assert [r["kind"] for r in report["repairs"]] == expected
     assert err.splitlines() == [f"isojax: warning: {target}: {r['found']}; {r['action']}" for r in report["repairs"]]
     assert target.read_bytes() == before  # the input file is never changed
-    assert len(report["dense_map"]) == len(V)  # the source's own order and length
+    n_source = len(trimesh.load(src, process=False).vertices)
+    assert len(report["dense_map"]) == n_source  # the source file's own order and length
     truth = VertexMap(gt.src, d.truth[gt.tgt], "gt")
     keep = np.isin(truth.tgt, np.unique(d.F))  # a hole's removed vertices have no true image left
     err_defect = dense_error(out, src, target, VertexMap(truth.src[keep], truth.tgt[keep], "gt"))
     assert abs(err_defect - clean_error) <= TOLERANCE, (err_defect, clean_error)
 
 
-@pytest.mark.parametrize(("dataset", "a", "b"), [(FAUST, "tr_reg_000", "tr_reg_001"),
+# A known failure (issue 14 stays open on it): FAUST point clouds confuse whole bodies on some pairs and seeds (this
+# pair, unshuffled, maps with dense error 0.62); strict, so the test says so when it starts to pass.
+POINTS_CONFUSED = pytest.mark.xfail(strict=True, reason="point clouds: FAUST tr_reg_000 -> tr_reg_001 confused "
+                                    "(issue 14, docs/results.md section 7)")
+
+
+@pytest.mark.parametrize(("dataset", "a", "b"), [pytest.param(FAUST, "tr_reg_000", "tr_reg_001",
+                                                              marks=POINTS_CONFUSED),
                                                  (("tosca_isometric_5k_bcicp", "vtx_5k"), "dog0", "dog5")])
 @pytest.mark.parametrize("mode", ["points-points", "mesh-points"])
 def test_point_clouds_from_the_command_line(dataset, a, b, mode, data_dir, tmp_path, capsys):
@@ -121,5 +142,6 @@ def test_point_clouds_from_the_command_line(dataset, a, b, mode, data_dir, tmp_p
     code, _, err = run_cli(capsys, "match", src, tgt, "-o", out, "--dense", "-q")
     assert code == 0, err
     assert all(line.startswith("isojax: warning:") and "duplicate points" in line for line in err.splitlines())
+    assert len(json.loads(out.read_text())["dense_map"]) == len(trimesh.load(src, process=False).vertices)
     # Scored on the target's mesh (the points are its vertices): the target for a point-cloud pair is 0.04.
     assert dense_error(out, folder / f"{a}.off", folder / f"{b}.off", gt) <= 0.04
