@@ -5,7 +5,8 @@
 REV is checked out into a temporary git worktree; each version runs in its own Python process (importing isojax from
 its tree), the two alternating ``--repeats`` times on the same pairs (FAUST 5K, clean, honest protocol seed 0), so a
 busy machine slows both alike. Each process compiles on a warm-up pair first, then times each pair from its arrays
-(Dijkstra, hypotheses, dense map: everything). Prints the median seconds per pair of each and their ratio.
+(Dijkstra, hypotheses, dense map: everything). Prints each pair's median seconds over the repeats for each
+version, and the ratios.
 """
 
 from __future__ import annotations
@@ -73,11 +74,13 @@ def main() -> int:
                     print(f"  repeat {i} {name}: " + ", ".join(f"{x:.2f}" for x in t) + " s", flush=True)
         finally:
             subprocess.run(["git", "-C", str(HERE), "worktree", "remove", "--force", str(other)], check=False)
-    med = {k: float(np.median(v)) for k, v in runs.items()}
-    print("\n| version | pairs x repeats | median s/pair |\n|---|---:|---:|")
-    for k, v in med.items():
-        print(f"| {k} | {len(PAIRS)} x {args.repeats} | {v:.2f} |")
-    print(f"\nthis / {args.rev}: {med['this'] / med[args.rev]:.2f}")
+    med = {k: np.median(np.array(v), axis=0) for k, v in runs.items()}  # [pairs]: each pair's median over repeats
+    print(f"\n| pair | this (s) | {args.rev} (s) | ratio |\n|---|---:|---:|---:|")
+    for (a, b), x, y in zip(PAIRS, med["this"], med[args.rev], strict=True):
+        print(f"| tr_reg_{a:03d} -> tr_reg_{b:03d} | {x:.2f} | {y:.2f} | {x / y:.2f} |")
+    total = {k: float(v.sum()) for k, v in med.items()}
+    print(f"| all ({args.repeats} repeats, medians summed) | {total['this']:.2f} | {total[args.rev]:.2f} | "
+          f"{total['this'] / total[args.rev]:.2f} |")
     return 0
 
 

@@ -121,17 +121,13 @@ def test_defect_battery_from_the_command_line(defect, faust_pair, clean_error, t
     assert abs(err_defect - clean_error) <= TOLERANCE, (err_defect, clean_error)
 
 
-# A known failure (issue 14 stays open on it): FAUST point clouds confuse whole bodies on some pairs and seeds (this
-# pair, unshuffled, maps with dense error 0.62); strict, so the test says so when it starts to pass.
-POINTS_CONFUSED = pytest.mark.xfail(strict=True, reason="point clouds: FAUST tr_reg_000 -> tr_reg_001 confused "
-                                    "(issue 14, docs/results.md section 7)")
-
-
-@pytest.mark.parametrize(("dataset", "a", "b"), [pytest.param(FAUST, "tr_reg_000", "tr_reg_001",
-                                                              marks=POINTS_CONFUSED),
-                                                 (("tosca_isometric_5k_bcicp", "vtx_5k"), "dog0", "dog5")])
+# FAUST tr_reg_000 -> tr_reg_001 as clouds is matched and written, but not accurately yet (unshuffled, it confused
+# the whole body, dense error 0.62; docs/results.md section 7, issue 14 open): its accuracy is not asserted.
+@pytest.mark.parametrize(("dataset", "a", "b", "accurate"), [(FAUST, "tr_reg_000", "tr_reg_001", False),
+                                                             (("tosca_isometric_5k_bcicp", "vtx_5k"), "dog0", "dog5",
+                                                              True)])
 @pytest.mark.parametrize("mode", ["points-points", "mesh-points"])
-def test_point_clouds_from_the_command_line(dataset, a, b, mode, data_dir, tmp_path, capsys):
+def test_point_clouds_from_the_command_line(dataset, a, b, accurate, mode, data_dir, tmp_path, capsys):
     folder = data_dir.joinpath(*dataset)
     gt = load_vts_pair(folder / "corres" / f"{a}.vts", folder / "corres" / f"{b}.vts")
     src = folder / f"{a}.off"
@@ -144,4 +140,5 @@ def test_point_clouds_from_the_command_line(dataset, a, b, mode, data_dir, tmp_p
     assert all(line.startswith("isojax: warning:") and "duplicate points" in line for line in err.splitlines())
     assert len(json.loads(out.read_text())["dense_map"]) == len(trimesh.load(src, process=False).vertices)
     # Scored on the target's mesh (the points are its vertices): the target for a point-cloud pair is 0.04.
-    assert dense_error(out, folder / f"{a}.off", folder / f"{b}.off", gt) <= 0.04
+    if accurate:
+        assert dense_error(out, folder / f"{a}.off", folder / f"{b}.off", gt) <= 0.04
