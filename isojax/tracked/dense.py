@@ -256,10 +256,15 @@ def functional_map(phi_s: jax.Array, mass_s: jax.Array, phi_t: jax.Array, img: j
     return (phi_s[:, :k] * mass_s[:, None]).T @ phi_t[img, :k]
 
 
-def _lstsq_map(A: jax.Array, B: jax.Array) -> jax.Array:
-    """``[k, k]`` least-squares C with A C ~ B, by the normal equations with a small ridge (A is tall)."""
+def _lstsq_map(A: jax.Array, B: jax.Array, active=None, k=None) -> jax.Array:
+    """``[w, w]`` least-squares C with A C ~ B, by the normal equations with a small ridge (A is tall).
+
+    With ``active`` (``[w]`` 1 for the first ``k`` columns, 0 after; A and B zero past k) the fit is that of the first
+    k columns, zero elsewhere: the inactive block of the normal matrix is the identity."""
     G = A.T @ A
-    return jnp.linalg.solve(G + 1e-8 * jnp.trace(G) / G.shape[0] * jnp.eye(G.shape[0], dtype=G.dtype), A.T @ B)
+    if active is None:
+        return jnp.linalg.solve(G + 1e-8 * jnp.trace(G) / G.shape[0] * jnp.eye(G.shape[0], dtype=G.dtype), A.T @ B)
+    return jnp.linalg.solve(G + jnp.diag(1e-8 * jnp.trace(G) / k * active + (1 - active)), A.T @ B)
 
 
 def _search(q: jax.Array, emb_t: jax.Array, cand: jax.Array, batch: int) -> tuple[jax.Array, jax.Array]:
@@ -272,6 +277,14 @@ def _search(q: jax.Array, emb_t: jax.Array, cand: jax.Array, batch: int) -> tupl
         return cx[b], d[b]
 
     return jax.lax.map(one, (q, cand), batch_size=batch)
+
+
+#: ZoomOut's iterations are traced once per group of spectral sizes k within a width of this many basis functions
+#: (the iterations of a group: one `lax.fori_loop` at the group's width, the columns past k masked; the same maps).
+#: On a FAUST 5K pair (benchmarks/bench_zoomout.py) the 15 unrolled iterations of the default schedule took 11.1 s
+#: to trace and compile and groups of 16 take 4.1 s, running 1.01-1.08x as long; wider groups compile faster and run
+#: slower (one loop at k_final: 1.3 s, 1.40x).
+ZOOMOUT_WIDTH = 16
 
 
 @functools.partial(jax.jit, static_argnames=("k_init", "k_final", "step", "batch"))
@@ -292,12 +305,23 @@ def zoomout_local(phi_s, mass_s, phi_t, nbrs, img0, sub, *, k_init: int = 10, k_
     Returns:
       ``(img [Vs] int32, C [k_final, k_final])``: the refined map and its final functional map.
     """
-    img_sub = img0[sub]
-    A = phi_s[sub]
+    groups: dict[int, list[int]] = {}  # width -> the k of its iterations (increasing)
     for k in range(k_init, k_final + 1, step):
-        C = _lstsq_map(A[:, :k], phi_t[img_sub, :k])
-        img_sub, _ = _search(A[:, :k], phi_t[:, :k] @ C.T, nbrs[img_sub], batch)
-    C = _lstsq_map(A[:, :k_final], phi_t[img_sub, :k_final])
+        groups.setdefault(min(-(-k // ZOOMOUT_WIDTH) * ZOOMOUT_WIDTH, k_final), []).append(k)
+    img_sub = img0[sub]
+    for width, ks in groups.items():
+        A, Pt = phi_s[sub, :width], phi_t[:, :width]
+        cols = jnp.arange(width)
+
+        def iteration(i, img_sub, A=A, Pt=Pt, cols=cols, k0=ks[0]):
+            k = k0 + i * step
+            m = (cols < k).astype(A.dtype)  # the first k basis functions; the rest zero in A, B and C
+            Am = A * m
+            C = _lstsq_map(Am, Pt[img_sub] * m, active=m, k=k)
+            return _search(Am, Pt @ C.T, nbrs[img_sub], batch)[0]
+
+        img_sub = jax.lax.fori_loop(0, len(ks), iteration, img_sub)
+    C = _lstsq_map(phi_s[sub, :k_final], phi_t[img_sub, :k_final])
     img = img0.at[sub].set(img_sub)
     img, _ = _search(phi_s[:, :k_final], phi_t[:, :k_final] @ C.T, nbrs[img], batch)
     return img.astype(jnp.int32), functional_map(phi_s, mass_s, phi_t, img, k_final)
