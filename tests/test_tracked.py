@@ -53,6 +53,26 @@ def test_the_default_is_the_tracked_method_with_a_dense_map(demo, demo_result):
         demo[0].n_vertices
 
 
+def test_the_choice_at_the_trilateration_stage_zooms_out_the_winner_alone(demo, demo_result):
+    # ZoomOut of a survivor does not depend on the others: every finished map equals the default run's, and with
+    # zoomout_all the evidence of the finished maps is the default run's evidence.
+    zo = demo_result.tracked
+    stage = isojax.TrackedOptions(choice_stage="trilateration")
+    both = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=stage.replace(zoomout_all=True))).tracked
+    alone = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=stage)).tracked
+    assert zo.choice["stage"] == "zoomout" and "zoomout_terms" not in zo.choice
+    assert both.choice["stage"] == alone.choice["stage"] == "trilateration"
+    assert both.choice["survivors"] == alone.choice["survivors"] == zo.choice["survivors"]
+    assert both.choice["zoomout_terms"] == zo.choice["terms"] and both.choice["terms"] != zo.choice["terms"]
+    assert alone.choice["terms"] == both.choice["terms"] and "zoomout_terms" not in alone.choice
+    for h, m in zo.survivor_maps.items():
+        np.testing.assert_array_equal(both.survivor_maps[h], m)
+    w = alone.choice["winner"]
+    np.testing.assert_array_equal(alone.survivor_maps[w], zo.survivor_maps[w])  # the winner's map: ZoomOut's
+    losers = [h for h in alone.survivor_maps if h != w]
+    assert losers and all(not np.array_equal(alone.survivor_maps[h], zo.survivor_maps[h]) for h in losers)
+
+
 def test_the_choice_uses_no_ground_truth(demo, demo_result):
     # A ground truth permuted at random (a wrong one) scores differently but changes nothing in the map.
     n = demo[0].n_vertices

@@ -68,6 +68,9 @@ class ChoiceReport(NamedTuple):
       scores: ``{hypothesis: score}`` of the survivors (lower is better).
       terms: ``{hypothesis: {term: value}}``, the evidence each score was built from.
       survivors: hypotheses that reached the choice.
+      stage: which maps the evidence was measured on (``"trilateration"`` or ``"zoomout"``, `TrackedOptions`).
+      zoomout_terms: with ``TrackedOptions(zoomout_all=True)`` and the choice at the trilateration stage, the same
+        evidence of every survivor's map after ZoomOut; else None.
     """
 
     winner: int
@@ -76,11 +79,16 @@ class ChoiceReport(NamedTuple):
     scores: dict
     terms: dict
     survivors: list
+    stage: str = "zoomout"
+    zoomout_terms: dict | None = None
 
     def to_dict(self) -> dict:
-        return dict(winner=self.winner, runner_up=self.runner_up, margin=self.margin,
-                    scores={str(k): v for k, v in self.scores.items()},
-                    terms={str(k): v for k, v in self.terms.items()}, survivors=list(self.survivors))
+        out = dict(winner=self.winner, runner_up=self.runner_up, margin=self.margin,
+                   scores={str(k): v for k, v in self.scores.items()},
+                   terms={str(k): v for k, v in self.terms.items()}, survivors=list(self.survivors), stage=self.stage)
+        if self.zoomout_terms is not None:
+            out["zoomout_terms"] = {str(k): v for k, v in self.zoomout_terms.items()}
+        return out
 
 
 def choose(terms: dict, weights: ChoiceWeights | dict, survivors) -> ChoiceReport:

@@ -35,8 +35,9 @@ from ..stages.batch import pad
 
 __all__ = ["VERTEX_BUCKET", "vertex_bucket", "RefineResult", "anchor_weights", "refine_vertices", "trilaterate",
            "exact_votes", "exact_dense", "candidate_count", "target_neighborhoods", "mesh_neighborhoods",
-           "zoomout_local", "functional_map", "spectral_residual", "local_rigidity", "Landmarks", "fine_landmarks",
-           "refine_images", "ZoomOutInputs", "zoomout_inputs", "dense_map", "snap_exact"]
+           "zoomout_local", "functional_map", "map_of", "spectral_residual", "local_rigidity", "Landmarks",
+           "fine_landmarks", "refine_images", "ZoomOutInputs", "zoomout_inputs", "trilaterated_map", "zoomout_map",
+           "dense_map", "snap_exact"]
 
 #: Vertex counts are padded to a multiple of this for the dense kernels (FAUST's 4998-5003 vertices share one size).
 VERTEX_BUCKET = 512
@@ -110,7 +111,7 @@ def refine_vertices(rows_T: jax.Array, D_S: jax.Array, W: jax.Array, mask: jax.A
 
 @functools.partial(jax.jit, static_argnames=("k", "n_cand", "batch"))
 def trilaterate(S: jax.Array, T: jax.Array, lm_mask: jax.Array, D_lm: jax.Array, *, k: int = 12, n_cand: int = 256,
-                eps: float | jax.Array = 0.02, batch: int = 256) -> tuple[jax.Array, jax.Array]:
+                eps: float | jax.Array = 0.02, batch: int = 128) -> tuple[jax.Array, jax.Array]:
     """Local trilateration of every source vertex from matched landmarks (s_j -> t_j).
 
     Vertex x is placed from the k landmarks nearest its geodesically nearest landmark j0 (taken per landmark, so the
@@ -256,6 +257,10 @@ def functional_map(phi_s: jax.Array, mass_s: jax.Array, phi_t: jax.Array, img: j
     return (phi_s[:, :k] * mass_s[:, None]).T @ phi_t[img, :k]
 
 
+#: `functional_map`, jitted (``k`` static): the functional map of a dense map that did not come out of ZoomOut.
+map_of = jax.jit(functional_map, static_argnames=("k",))
+
+
 def _lstsq_map(A: jax.Array, B: jax.Array, active=None, k=None) -> jax.Array:
     """``[w, w]`` least-squares C with A C ~ B, by the normal equations with a small ridge (A is tall).
 
@@ -289,7 +294,7 @@ ZOOMOUT_WIDTH = 16
 
 @functools.partial(jax.jit, static_argnames=("k_init", "k_final", "step", "batch"))
 def zoomout_local(phi_s, mass_s, phi_t, nbrs, img0, sub, *, k_init: int = 10, k_final: int = 80, step: int = 5,
-                  batch: int = 512):
+                  batch: int = 64):
     """ZoomOut with the pointwise search restricted to the neighbourhood of each current image.
 
     During the iterations only the ``sub`` source vertices are searched and the functional map is their least-squares
@@ -301,6 +306,9 @@ def zoomout_local(phi_s, mass_s, phi_t, nbrs, img0, sub, *, k_init: int = 10, k_
       nbrs: ``[Vt, n_nb]`` int32 target neighbourhoods (`target_neighborhoods`).
       img0: ``[Vs]`` int32 initial map; sub: ``[s]`` int32 source vertices searched during the iterations.
       k_init, k_final, step: the spectral upsampling schedule (static).
+      batch: source vertices searched per ``lax.map`` step (static). Small batches keep the gathered
+        ``[batch, n_nb, k]`` block in cache: on a FAUST 5K pair batch 64 ran in 191 ms and 512 in 343 ms, the same
+        map (``.scratch``-style sweep recorded in benchmarks/bench_zoomout.py's docstring).
 
     Returns:
       ``(img [Vs] int32, C [k_final, k_final])``: the refined map and its final functional map.
@@ -448,22 +456,40 @@ def zoomout_inputs(spec_src, spec_tgt, mesh_tgt, *, n_neighbors: int, n_subsampl
         subsample=jnp.asarray(pad(sub, (min(n_subsample, Vs),), fill=int(sub[0]))))
 
 
-def dense_map(lm: Landmarks, tgt_rows: jax.Array, matched: np.ndarray, zo: ZoomOutInputs, *, k: int, n_cand: int,
-              eps: float, schedule: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """A dense map from matched landmarks: `trilaterate`, then `zoomout_local` near each image.
+def trilaterated_map(lm: Landmarks, tgt_rows: jax.Array, matched: np.ndarray, *, k: int, n_cand: int,
+                     eps: float) -> jax.Array:
+    """A dense map from matched landmarks by `trilaterate`: ``[Vs_padded]`` int32 (padding rows: whatever
+    `trilaterate` gives them).
 
     Args:
       lm: the landmarks; tgt_rows: ``[P, Vt_padded]`` target rows from their images (`Landmarks.target_rows`);
-      matched: ``[P]`` which landmarks have an image.
-      zo: `ZoomOutInputs`; k, n_cand, eps: as `trilaterate`; schedule: ZoomOut's (k_init, k_final, step).
+      matched: ``[P]`` which landmarks have an image; k, n_cand, eps: as `trilaterate`.
+    """
+    return trilaterate(lm.rows_padded, tgt_rows, jnp.asarray(matched), lm.D, k=k, n_cand=n_cand, eps=eps)[0]
+
+
+def zoomout_map(img0: jax.Array, zo: ZoomOutInputs, schedule: tuple[int, int, int],
+                n_vertices: int) -> tuple[np.ndarray, np.ndarray]:
+    """`zoomout_local` from a padded map ``img0`` (`trilaterated_map`) with ZoomOut's ``schedule``
+    (k_init, k_final, step).
+
+    Returns:
+      ``(dense [n_vertices] int64, C [k_final, k_final] float64)``: the map and its functional map.
+    """
+    img, C = zoomout_local(zo.phi_src, zo.mass_src, zo.phi_tgt, zo.neighbors, img0, zo.subsample, k_init=schedule[0],
+                           k_final=schedule[1], step=schedule[2])
+    return np.asarray(img, dtype=np.int64)[:n_vertices], np.asarray(C, dtype=np.float64)
+
+
+def dense_map(lm: Landmarks, tgt_rows: jax.Array, matched: np.ndarray, zo: ZoomOutInputs, *, k: int, n_cand: int,
+              eps: float, schedule: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """A dense map from matched landmarks: `trilaterated_map`, then `zoomout_map` (ZoomOut near each image).
 
     Returns:
       ``(dense [nv] int64, C [k_final, k_final] float64)``: the map and its functional map.
     """
-    img0 = trilaterate(lm.rows_padded, tgt_rows, jnp.asarray(matched), lm.D, k=k, n_cand=n_cand, eps=eps)[0]
-    img, C = zoomout_local(zo.phi_src, zo.mass_src, zo.phi_tgt, zo.neighbors, img0, zo.subsample, k_init=schedule[0],
-                           k_final=schedule[1], step=schedule[2])
-    return np.asarray(img, dtype=np.int64)[: lm.rows.shape[1]], np.asarray(C, dtype=np.float64)
+    img0 = trilaterated_map(lm, tgt_rows, matched, k=k, n_cand=n_cand, eps=eps)
+    return zoomout_map(img0, zo, schedule, lm.rows.shape[1])
 
 
 def snap_exact(geo_tgt, dense: np.ndarray, lm: Landmarks, *, k: int, n_cand: int,

@@ -23,10 +23,20 @@ import numpy as np
 from ..config import MatchConfig
 from ..geometry.orientation import neighbor_triples, orientation_agreement, tangent_directions
 from ..geometry.sampling import Bases, sample_fine
-from ..stages.batch import Candidates, PaddedPair, hungarian_all, pad, pad_pair, refine_stage, run_stages
+from ..stages.batch import (
+    BUCKET,
+    Candidates,
+    PaddedPair,
+    bucket_size,
+    hungarian_all,
+    pad,
+    pad_pair,
+    refine_stage,
+    run_stages,
+)
 
-__all__ = ["Level", "make_level", "fine_bases", "Hypotheses", "build_coarse", "fine_prediction_cost", "carry_to_fine",
-           "orientation_of", "prune"]
+__all__ = ["FINE_BUCKET", "Level", "make_level", "fine_bases", "Hypotheses", "build_coarse", "fine_prediction_cost",
+           "carry_to_fine", "orientation_of", "prune"]
 
 
 class Level(NamedTuple):
@@ -57,10 +67,17 @@ class Level(NamedTuple):
         return len(self.D_tgt)
 
 
-def make_level(geo_src, geo_tgt, b_src: Bases, b_tgt: Bases) -> Level:
-    """A `Level` from sampled bases: their normalised distances (Dijkstra rows cached in the `MeshGeodesics`)."""
+#: The fine level's bases are padded to a multiple of this (the coarse level's to `isojax.stages.batch.BUCKET`, 16):
+#: every fine-level kernel (the prediction cost, Hungarian, greedy, refinement, trilateration) compiles once per padded
+#: size, and FAUST's fine levels (90-128 bases) then share two sizes instead of three.
+FINE_BUCKET = 32
+
+
+def make_level(geo_src, geo_tgt, b_src: Bases, b_tgt: Bases, step: int = BUCKET) -> Level:
+    """A `Level` from sampled bases: their normalised distances (Dijkstra rows cached in the `MeshGeodesics`), padded
+    to a multiple of ``step``."""
     D_src, D_tgt = geo_src.pairwise(b_src.base_idx), geo_tgt.pairwise(b_tgt.base_idx)
-    return Level(b_src, b_tgt, D_src, D_tgt, pad_pair(D_src, D_tgt))
+    return Level(b_src, b_tgt, D_src, D_tgt, pad_pair(D_src, D_tgt, bucket_size(max(len(D_src), len(D_tgt)), step)))
 
 
 class Hypotheses(NamedTuple):

@@ -29,8 +29,27 @@ from ..stages.batch import pad_pair
 from ..stages.cost import isometry_measures
 from ..stages.signflip import sign_patterns
 from .choice import ChoiceReport, choose, evidence
-from .dense import candidate_count, dense_map, fine_landmarks, refine_images, snap_exact, zoomout_inputs
-from .hypotheses import Hypotheses, Level, build_coarse, carry_to_fine, fine_bases, make_level, orientation_of, prune
+from .dense import (
+    candidate_count,
+    fine_landmarks,
+    map_of,
+    refine_images,
+    snap_exact,
+    trilaterated_map,
+    zoomout_inputs,
+    zoomout_map,
+)
+from .hypotheses import (
+    FINE_BUCKET,
+    Hypotheses,
+    Level,
+    build_coarse,
+    carry_to_fine,
+    fine_bases,
+    make_level,
+    orientation_of,
+    prune,
+)
 
 __all__ = ["run"]
 
@@ -44,7 +63,7 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
     r = coarse.radius
     with timer("hypotheses"):  # M maps at the coarse level, carried to the fine level
         coarse_hyp, sign_scores = build_coarse(coarse, config)
-        fine = make_level(geo_src, geo_tgt, *fine_bases(geo_src, geo_tgt, r, config))
+        fine = make_level(geo_src, geo_tgt, *fine_bases(geo_src, geo_tgt, r, config), step=FINE_BUCKET)
         fine_hyp = carry_to_fine(geo_src, geo_tgt, coarse, fine, coarse_hyp, config)
     with timer("orientation"):
         orient = orientation_of(geo_src, geo_tgt, fine, fine_hyp, config)
@@ -60,18 +79,32 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         images = {h: refine_images(geo_tgt, lm, fine.b_tgt.base_idx[np.maximum(fine_hyp.perm[h], 0)], matched[h],
                                    rounds=opts.refine_rounds, scale=opts.refine_scale * r, n_cand=n_refine)
                   for h in matched}
-    with timer("dense"):  # trilateration from the refined matches, then ZoomOut near each image
+    nv, early = geo_src.n_vertices, opts.choice_stage == "trilateration"
+    with timer("dense"):  # trilateration from the refined matches
         n_cand = candidate_count(lm.rows, fine.radius, geo_tgt.n_vertices, geo_src.n_vertices,
                                  factor=opts.candidate_factor)
         zo = zoomout_inputs(spec_src, spec_tgt, geo_tgt.mesh,
                             n_neighbors=opts.target_count(opts.zoomout_neighbors, n_tgt, n_src),
                             n_subsample=opts.zoomout_subsample, seed=seeds.subsample, dtype=dtype)
-        maps = {h: dense_map(lm, lm.target_rows(geo_tgt, images[h]), matched[h], zo, k=opts.trilateration_k,
-                             n_cand=n_cand, eps=opts.trilateration_eps * r, schedule=opts.zoomout) for h in matched}
+        tri = {h: trilaterated_map(lm, lm.target_rows(geo_tgt, images[h]), matched[h], k=opts.trilateration_k,
+                                   n_cand=n_cand, eps=opts.trilateration_eps * r) for h in matched}
+        first = {h: (np.asarray(img, np.int64)[:nv], np.asarray(
+            map_of(zo.phi_src, zo.mass_src, zo.phi_tgt, img, k=opts.zoomout[1]), np.float64))
+            for h, img in tri.items()} if early else {}
+    with timer("zoomout"):  # near each image: every survivor's, or (choice at the trilateration) later the winner's
+        maps = {h: zoomout_map(tri[h], zo, opts.zoomout, nv) for h in (matched if not early or opts.zoomout_all
+                                                                        else ())}
     with timer("choice"):
-        terms = evidence(geo_src, geo_tgt, spec_src, spec_tgt, lm.rows, zo, [m for m, _ in maps.values()],
-                         [C for _, C in maps.values()], r, config)
-        report = choose(dict(zip(maps, terms, strict=True)), opts.weights, survivors)
+        def terms_of(of: dict) -> dict:
+            return dict(zip(of, evidence(geo_src, geo_tgt, spec_src, spec_tgt, lm.rows, zo, [m for m, _ in of.values()],
+                                         [C for _, C in of.values()], r, config), strict=True))
+
+        report = choose(terms_of(first if early else maps), opts.weights, survivors)._replace(
+            stage=opts.choice_stage, zoomout_terms=terms_of(maps) if early and opts.zoomout_all else None)
+    if report.winner not in maps:
+        with timer("zoomout"):
+            maps[report.winner] = zoomout_map(tri[report.winner], zo, opts.zoomout, nv)
+    maps = {h: maps.get(h, first.get(h)) for h in matched}  # a survivor that lost keeps its trilaterated map
     dense, exact = maps[report.winner][0], False
     if opts.exact_isometry:
         with timer("exact"):  # an exact isometry (e.g. a relabelled copy) is detected and the map snapped to it
