@@ -1,13 +1,18 @@
 """Warm time of the default (tracked) method per pair, everything included (loading the two files, Dijkstra, the
 hypotheses, the dense map), against the paper's method and pyFM's ZoomOut on the same pairs, in the same process.
 
-    python benchmarks/bench_tracked.py
+    python benchmarks/bench_tracked.py [--config '{"choice_stage": "trilateration"}'] [--no-zoomout] [--faust 12]
 
-Kernels are compiled first on another pair of the same size (warm); each pair is then timed from its files.
+Every pair is first matched once by both methods (every kernel compiled, so "warm" means warm), and the seconds that
+first pass spent compiling are printed; then each pair is timed from its files (fresh geodesics: no Dijkstra row
+reused). Medians per group (12 FAUST 5K pairs, 3 jump 16K pairs), and the default method's median per stage.
+``--config``: TrackedOptions for the default method as JSON (to time a variant beside the same paper runs).
 """
 
 from __future__ import annotations
 
+import argparse
+import json
 import os
 import sys
 import time
@@ -18,9 +23,11 @@ import numpy as np
 import isojax
 
 DATA = Path(os.environ.get("ISOJAX_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+FAUST_PAIRS = [(0, 1), (2, 3), (4, 5), (6, 7), (8, 9), (10, 11), (12, 13), (14, 15), (16, 17), (18, 19), (1, 2),
+               (3, 4)]
 GROUPS = {
-    "FAUST 5K": (DATA / "faust_5k_bcicp" / "vtx_5k", "tr_reg_{:03d}.off", (10, 11), [(0, 1), (2, 3), (4, 5)]),
-    "jump 16K": (DATA / "jump", "{}.obj", (120, 200), [(1, 40), (1, 80), (40, 160)]),
+    "FAUST 5K": (DATA / "faust_5k_bcicp" / "vtx_5k", "tr_reg_{:03d}.off", FAUST_PAIRS),
+    "jump 16K": (DATA / "jump", "{}.obj", [(1, 40), (1, 80), (40, 160)]),
 }
 
 
@@ -30,37 +37,48 @@ def timed(f):
     return time.perf_counter() - t, out
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default="{}", help="TrackedOptions of the default method, as JSON")
+    ap.add_argument("--no-zoomout", action="store_true", help="leave pyFM's ZoomOut out")
+    ap.add_argument("--faust", type=int, default=len(FAUST_PAIRS), help="how many FAUST pairs (default 12)")
+    args = ap.parse_args(argv)
     if not DATA.is_dir():
         print(f"{DATA} not found: this benchmark needs the shared data set", file=sys.stderr)
         return 2
     from isojax.eval.peers import run_peer
 
+    default, paper = isojax.MatchConfig(tracked=json.loads(args.config)), isojax.MatchConfig.paper()
+    print(f"default method: tracked={json.dumps(json.loads(args.config))}")
     print("| pair | vertices | default (s) | paper (s) | ZoomOut +orient (s) | default / paper | default / ZoomOut |")
     print("|---|---:|---:|---:|---:|---:|---:|")
-    for label, (folder, pattern, warm, pairs) in GROUPS.items():
-        a, b = (folder / pattern.format(i) for i in warm)
-        isojax.match(a, b)
-        isojax.match(a, b, isojax.MatchConfig.paper())
-        totals = []
-        for i, j in pairs:
-            a, b = (folder / pattern.format(k) for k in (i, j))
-            t_def, r = timed(lambda a=a, b=b: isojax.match(a, b))
-            t_pap, _ = timed(lambda a=a, b=b: isojax.match(a, b, isojax.MatchConfig.paper()))
-            ms, mt = isojax.load_mesh(a), isojax.load_mesh(b)
-            geo_t = isojax.MeshGeodesics(mt)
-            bs = isojax.sample_bases(isojax.MeshGeodesics(ms), 0.1, seed=0).base_idx
-            bt = isojax.sample_bases(geo_t, 0.1, seed=1).base_idx
-            rows = geo_t.normalized_rows(bt)
-            t_zo, _ = timed(lambda ms=ms, mt=mt, bs=bs, bt=bt, rows=rows: run_peer(
-                "zoomout-orient", mesh_src=ms, mesh_tgt=mt, base_idx_src=bs, base_idx_tgt=bt, tgt_rows=rows))
+    for label, (folder, pattern, pairs) in GROUPS.items():
+        pairs = pairs[: args.faust] if label.startswith("FAUST") else pairs
+        paths = [tuple(folder / pattern.format(k) for k in p) for p in pairs]
+        compiled = sum(isojax.match(a, b, c).timings.get("compile", 0.0) for a, b in paths for c in (default, paper))
+        totals, stages = [], {}
+        for a, b in paths:
+            t_def, r = timed(lambda a=a, b=b: isojax.match(a, b, default))
+            t_pap, _ = timed(lambda a=a, b=b: isojax.match(a, b, paper))
+            for k, v in r.timings.items():
+                stages.setdefault(k, []).append(v)
+            t_zo = float("nan")
+            if not args.no_zoomout:
+                ms, mt = isojax.load_mesh(a), isojax.load_mesh(b)
+                geo_t = isojax.MeshGeodesics(mt)
+                bs = isojax.sample_bases(isojax.MeshGeodesics(ms), 0.1, seed=0).base_idx
+                bt = isojax.sample_bases(geo_t, 0.1, seed=1).base_idx
+                rows = geo_t.normalized_rows(bt)
+                t_zo, _ = timed(lambda ms=ms, mt=mt, bs=bs, bt=bt, rows=rows: run_peer(
+                    "zoomout-orient", mesh_src=ms, mesh_tgt=mt, base_idx_src=bs, base_idx_tgt=bt, tgt_rows=rows))
             totals.append((t_def, t_pap, t_zo))
-            print(f"| {label}: {a.name} -> {b.name} | {ms.n_vertices:,} | {t_def:.2f} | {t_pap:.2f} | {t_zo:.2f} | "
-                  f"{t_def / t_pap:.1f}x | {t_def / t_zo:.2f}x |", flush=True)
+            print(f"| {label}: {a.name} -> {b.name} | {r.dense_map.shape[0]:,} | {t_def:.2f} | {t_pap:.2f} | "
+                  f"{t_zo:.2f} | {t_def / t_pap:.1f}x | {t_def / t_zo:.2f}x |", flush=True)
         d, p, z = np.median(np.array(totals), axis=0)
-        print(f"| {label}: median | | {d:.2f} | {p:.2f} | {z:.2f} | {d / p:.1f}x | {d / z:.2f}x |")
-        stages = {k: round(v, 2) for k, v in r.timings.items() if v >= 0.05}
-        print(f"|   (last default run's stages: {stages}) | | | | | | |", flush=True)
+        print(f"| {label}: median of {len(paths)} | | {d:.2f} | {p:.2f} | {z:.2f} | {d / p:.1f}x | {d / z:.2f}x |")
+        med = {k: round(float(np.median(v)), 3) for k, v in stages.items() if np.median(v) >= 0.01}
+        print(f"|   default method's median stages: {med}; the first pass compiled {compiled:.1f} s | | | | | | |",
+              flush=True)
     return 0
 
 

@@ -26,7 +26,6 @@ Moves = Literal["paper", "swap"]
 Flips = Literal["paper", "orientation"]
 Soft = Literal["off", "initial", "refine"]
 Method = Literal["tracked", "paper"]
-ChoiceStage = Literal["trilateration", "zoomout"]
 
 # ---------------------------------------------------------------------------------------------------------------------
 # Validation: one rule per field. A rule is called with (name, value) and returns the normalised value or raises a
@@ -253,12 +252,15 @@ class TrackedOptions:
       rigidity_radius: neighbourhood radius of the local-rigidity evidence (r); probes: vertices it is measured at.
       wks_energies: energies of the wave kernel signature evidence.
       weights: `ChoiceWeights`, the evidence's weights in the choice.
-      choice_stage: which dense maps the choice weighs: ``"trilateration"``, each survivor's trilaterated map (ZoomOut
-        then runs for the winner alone), or ``"zoomout"``, each survivor's map after ZoomOut (a ZoomOut per survivor).
-      zoomout_all: with ``choice_stage="trilateration"``, run ZoomOut on every survivor anyway: `survivor_maps` then
-        holds every survivor's finished map (the runner-up's included) and the choice report the evidence of those
-        maps (``zoomout_terms``: what ``choice_stage="zoomout"`` would have weighed). Else a survivor that lost keeps
-        its trilaterated map.
+      zoomout_top: how many survivors ZoomOut finishes before the final choice: the best this many by the same
+        evidence measured on their trilaterated maps (a ZoomOut costs more than everything else a survivor needs).
+        At least ``survivors``: every survivor is finished and the choice weighs every finished map (isojax before
+        0.4); 1: the choice on the trilaterated maps stands. On the 144 runs of docs/results.md section 0 (and the
+        48 harder ones), the best 2 on their trilaterated maps held the winner of the choice among all finished maps
+        in every run, and the choice among the 2 picked it.
+      zoomout_all: finish every survivor by ZoomOut even so: `survivor_maps` then holds every survivor's finished
+        map (the runner-up's included) and the choice report the evidence of those maps (``zoomout_terms``). Else a
+        survivor that was not finished keeps its trilaterated map.
       exact_isometry: detect an exact isometry (a shape against a relabelled, moved copy of itself) and snap the
         map to it (`MatchResult.tracked.exact_isometry` says whether it fired); a pair that is not one is unchanged.
       exact_tol: two normalised distances agree exactly within this (float32 rounding of equal Dijkstra rows).
@@ -285,7 +287,7 @@ class TrackedOptions:
     probes: int = 2000
     wks_energies: int = 32
     weights: ChoiceWeights = ChoiceWeights()
-    choice_stage: str = "zoomout"
+    zoomout_top: int = 2
     zoomout_all: bool = False
     exact_isometry: bool = True
     exact_tol: float = 1e-5
@@ -336,7 +338,7 @@ _TRACKED_RULES = {
     "probes": _int(1, why="vertices the rigidity is measured at (default 2000)"),
     "wks_energies": _int(2, why="energies of the wave kernel signature (default 32)"),
     "weights": _nested(ChoiceWeights, "ChoiceWeights(spectral_residual=1.0, ...) or a dict of weights"),
-    "choice_stage": _choice(ChoiceStage),
+    "zoomout_top": _int(1, why="survivors finished by ZoomOut before the final choice (default 2)"),
     "zoomout_all": _flag,
     "exact_isometry": _flag,
     "exact_tol": _real(0.0, why="a normalised distance (default 1e-5)"),

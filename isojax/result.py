@@ -174,7 +174,9 @@ class TrackedDetails:
       exact_isometry: whether the pair was found to be an exact isometry (a relabelled copy) and the map snapped to
         it (``config.tracked.exact_isometry``); False on any other pair.
       survivor_maps: ``{hypothesis: [nv_src] dense map}`` of every survivor before the winner's exact-isometry snap,
-        input files' vertex order (what the choice weighed); not written to the report (None when read back).
+        input files' vertex order: the contenders' finished by ZoomOut (what the final choice weighed), the others'
+        trilaterated (``TrackedOptions(zoomout_all=True)``: all finished); not written to the report (None when read
+        back).
     """
 
     hypotheses: list

@@ -71,7 +71,7 @@ BAD_TRACKED = {
     "wks_energies": [1, 32.0],
     "weights": [{"spectral_residual": -1.0}, {"colour": 1.0}, "equal", {"spectral_residual": NAN}, {k: 0.0 for k in (
         "spectral_residual", "commutativity", "rigidity", "wks", "curvature")}],
-    "choice_stage": ["ZoomOut", "dense", None, 1],
+    "zoomout_top": [0, 1.5, None],
     "zoomout_all": ["yes", 1],
     "exact_isometry": ["yes", 1],
     "exact_tol": [-1e-5, NAN],

@@ -53,24 +53,33 @@ def test_the_default_is_the_tracked_method_with_a_dense_map(demo, demo_result):
         demo[0].n_vertices
 
 
-def test_the_choice_at_the_trilateration_stage_zooms_out_the_winner_alone(demo, demo_result):
-    # ZoomOut of a survivor does not depend on the others: every finished map equals the default run's, and with
-    # zoomout_all the evidence of the finished maps is the default run's evidence.
-    zo = demo_result.tracked
-    stage = isojax.TrackedOptions(choice_stage="trilateration")
-    both = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=stage.replace(zoomout_all=True))).tracked
-    alone = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=stage)).tracked
-    assert zo.choice["stage"] == "zoomout" and "zoomout_terms" not in zo.choice
-    assert both.choice["stage"] == alone.choice["stage"] == "trilateration"
-    assert both.choice["survivors"] == alone.choice["survivors"] == zo.choice["survivors"]
-    assert both.choice["zoomout_terms"] == zo.choice["terms"] and both.choice["terms"] != zo.choice["terms"]
-    assert alone.choice["terms"] == both.choice["terms"] and "zoomout_terms" not in alone.choice
-    for h, m in zo.survivor_maps.items():
+def test_zoomout_finishes_the_best_two_on_their_trilaterated_maps(demo, demo_result):
+    # ZoomOut of a survivor does not depend on the others: a finished map is the same whichever survivors are
+    # finished, and with zoomout_all the evidence of the finished maps is that of the run that finishes all.
+    top2 = demo_result.tracked
+    full = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_top=4))).tracked
+    both = isojax.match(demo[0], demo[1], isojax.MatchConfig(
+        tracked=isojax.TrackedOptions(zoomout_all=True))).tracked
+    survivors = full.choice["survivors"]
+    assert len(survivors) > 2 and top2.choice["survivors"] == both.choice["survivors"] == survivors
+    assert full.choice["contenders"] == survivors and "trilateration_scores" not in full.choice
+    c = top2.choice
+    assert sorted(c["trilateration_scores"], key=c["trilateration_scores"].get)[:2] == [str(h) for h in
+                                                                                        c["contenders"]]
+    assert c["winner"] in c["contenders"] and set(c["scores"]) == {str(h) for h in c["contenders"]}
+    assert both.choice["zoomout_terms"] == full.choice["terms"] and "zoomout_terms" not in c
+    assert {k: both.choice[k] for k in ("winner", "margin", "contenders")} == \
+        {k: c[k] for k in ("winner", "margin", "contenders")}
+    for h, m in full.survivor_maps.items():
         np.testing.assert_array_equal(both.survivor_maps[h], m)
-    w = alone.choice["winner"]
-    np.testing.assert_array_equal(alone.survivor_maps[w], zo.survivor_maps[w])  # the winner's map: ZoomOut's
-    losers = [h for h in alone.survivor_maps if h != w]
-    assert losers and all(not np.array_equal(alone.survivor_maps[h], zo.survivor_maps[h]) for h in losers)
+        same = np.array_equal(top2.survivor_maps[h], m)
+        assert same == (h in c["contenders"])  # the others keep their trilaterated maps
+    assert c["winner"] == full.choice["winner"]  # on the demo pair the two rules agree
+    one = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_top=1))).tracked
+    scores = one.choice["trilateration_scores"]
+    assert one.choice["winner"] == int(min(scores, key=scores.get)) and one.choice["contenders"] == [one.choice[
+        "winner"]]
+    assert one.choice["margin"] == pytest.approx(sorted(scores.values())[1] - sorted(scores.values())[0])
 
 
 def test_the_choice_uses_no_ground_truth(demo, demo_result):

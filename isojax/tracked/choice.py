@@ -64,13 +64,15 @@ class ChoiceReport(NamedTuple):
 
     Attributes:
       winner, runner_up: hypothesis indices (runner_up -1 when only one survived pruning).
-      margin: the runner-up's score minus the winner's (0 when alone); below about 0.05 the pair is ambiguous.
+      margin: the runner-up's score minus the winner's among the contenders (0 when alone).
       scores: ``{hypothesis: score}`` of the survivors (lower is better).
       terms: ``{hypothesis: {term: value}}``, the evidence each score was built from.
-      survivors: hypotheses that reached the choice.
-      stage: which maps the evidence was measured on (``"trilateration"`` or ``"zoomout"``, `TrackedOptions`).
-      zoomout_terms: with ``TrackedOptions(zoomout_all=True)`` and the choice at the trilateration stage, the same
-        evidence of every survivor's map after ZoomOut; else None.
+      survivors: hypotheses that reached the dense stage.
+      contenders: those finished by ZoomOut and weighed in the final choice (``scores`` and ``terms`` are theirs).
+      trilateration_scores: ``{hypothesis: score}`` of every survivor on its trilaterated map, which picked the
+        contenders (None when every survivor was finished: `isojax.config.TrackedOptions.zoomout_top`).
+      zoomout_terms: with ``TrackedOptions(zoomout_all=True)``, the evidence of every survivor's finished map; else
+        None.
     """
 
     winner: int
@@ -79,15 +81,18 @@ class ChoiceReport(NamedTuple):
     scores: dict
     terms: dict
     survivors: list
-    stage: str = "zoomout"
+    contenders: list | None = None
+    trilateration_scores: dict | None = None
     zoomout_terms: dict | None = None
 
     def to_dict(self) -> dict:
         out = dict(winner=self.winner, runner_up=self.runner_up, margin=self.margin,
                    scores={str(k): v for k, v in self.scores.items()},
-                   terms={str(k): v for k, v in self.terms.items()}, survivors=list(self.survivors), stage=self.stage)
-        if self.zoomout_terms is not None:
-            out["zoomout_terms"] = {str(k): v for k, v in self.zoomout_terms.items()}
+                   terms={str(k): v for k, v in self.terms.items()}, survivors=list(self.survivors),
+                   contenders=list(self.survivors if self.contenders is None else self.contenders))
+        for name in ("trilateration_scores", "zoomout_terms"):
+            if getattr(self, name) is not None:
+                out[name] = {str(k): v for k, v in getattr(self, name).items()}
         return out
 
 

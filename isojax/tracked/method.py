@@ -5,9 +5,12 @@ vertex given an image. It goes beyond the paper (whose method stays `MatchConfig
     fine bases (r / 2)   each hypothesis carried down: predicted map -> Hungarian -> greedy    (hypotheses)
     prune                fine-level orientation (mirrors), duplicates, the best few by D_iso   (hypotheses)
     per survivor         vertex-level refinement of its fine matches, dense map by local
-                         trilateration, then ZoomOut restricted to local candidates           (dense)
-    choose               at the dense level: spectral residual, functional-map commutativity,
-                         local rigidity, WKS and mean-curvature agreement (no ground truth)    (choice)
+                         trilateration                                                         (dense)
+    contenders           the best ``zoomout_top`` (2) by the choice's evidence on those maps, each
+                         finished by ZoomOut restricted to local candidates                    (dense, choice)
+    choose               among the contenders' finished maps: spectral residual, functional-map
+                         commutativity, local rigidity, WKS and mean-curvature agreement
+                         (no ground truth)                                                     (choice)
     exact isometry       a relabelled copy is detected and the map snapped to it               (dense)
     result               the winner's dense map; its images of the coarse bases
 
@@ -79,7 +82,7 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         images = {h: refine_images(geo_tgt, lm, fine.b_tgt.base_idx[np.maximum(fine_hyp.perm[h], 0)], matched[h],
                                    rounds=opts.refine_rounds, scale=opts.refine_scale * r, n_cand=n_refine)
                   for h in matched}
-    nv, early = geo_src.n_vertices, opts.choice_stage == "trilateration"
+    nv, early = geo_src.n_vertices, opts.zoomout_top < len(survivors)  # early: a first choice picks the contenders
     with timer("dense"):  # trilateration from the refined matches
         n_cand = candidate_count(lm.rows, fine.radius, geo_tgt.n_vertices, geo_src.n_vertices,
                                  factor=opts.candidate_factor)
@@ -91,19 +94,30 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         first = {h: (np.asarray(img, np.int64)[:nv], np.asarray(
             map_of(zo.phi_src, zo.mass_src, zo.phi_tgt, img, k=opts.zoomout[1]), np.float64))
             for h, img in tri.items()} if early else {}
-    with timer("zoomout"):  # near each image: every survivor's, or (choice at the trilateration) later the winner's
-        maps = {h: zoomout_map(tri[h], zo, opts.zoomout, nv) for h in (matched if not early or opts.zoomout_all
-                                                                        else ())}
-    with timer("choice"):
-        def terms_of(of: dict) -> dict:
+
+    def finish(hs) -> None:  # ZoomOut near each image, for the survivors in hs not finished yet
+        with timer("zoomout"):
+            maps.update({h: zoomout_map(tri[h], zo, opts.zoomout, nv) for h in hs if h not in maps})
+
+    def terms_of(of: dict) -> dict:
+        with timer("choice"):
             return dict(zip(of, evidence(geo_src, geo_tgt, spec_src, spec_tgt, lm.rows, zo, [m for m, _ in of.values()],
                                          [C for _, C in of.values()], r, config), strict=True))
 
-        report = choose(terms_of(first if early else maps), opts.weights, survivors)._replace(
-            stage=opts.choice_stage, zoomout_terms=terms_of(maps) if early and opts.zoomout_all else None)
-    if report.winner not in maps:
-        with timer("zoomout"):
-            maps[report.winner] = zoomout_map(tri[report.winner], zo, opts.zoomout, nv)
+    maps: dict = {}
+    finish(matched if not early or opts.zoomout_all else ())
+    if early:  # the best few on their trilaterated maps are finished by ZoomOut, and the choice made among them
+        first_choice = choose(terms_of(first), opts.weights, survivors)
+        contenders = sorted(first_choice.scores, key=first_choice.scores.get)[: opts.zoomout_top]
+        finish(contenders)
+    else:
+        first_choice, contenders = None, [int(s) for s in survivors]
+    final = first_choice if len(contenders) == 1 and first_choice is not None else \
+        choose(terms_of({h: maps[h] for h in contenders}), opts.weights, contenders)  # zoomout_top=1: the first stands
+    report = final._replace(
+        survivors=[int(s) for s in survivors], contenders=contenders,
+        trilateration_scores=None if first_choice is None else first_choice.scores,
+        zoomout_terms=terms_of(maps) if early and opts.zoomout_all else None)
     maps = {h: maps.get(h, first.get(h)) for h in matched}  # a survivor that lost keeps its trilaterated map
     dense, exact = maps[report.winner][0], False
     if opts.exact_isometry:
