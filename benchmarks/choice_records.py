@@ -3,7 +3,7 @@ section 0 (the first 6 pairs of each of the 8 datasets, honest protocol, seeds 0
 test any rule of the choice (or of which hypotheses reach the dense stage) offline, leave one dataset out.
 
     python benchmarks/choice_records.py OUT.jsonl [--seeds 0 1 2] [--datasets jump faust_5k_bcicp ...] [--hard]
-        [--tracked '{"choice_stage": "trilateration", "zoomout_all": true}']
+        [--tracked '{"zoomout_all": true}']
 
 One JSON line per run: the pair, dataset and seed; per hypothesis the pre-dense statistics of the result
 (``hypotheses``: sign score, coarse and fine D_iso, fine orientation, survived); per survivor its choice terms and its
@@ -77,9 +77,9 @@ def main(argv=None) -> int:
     ap.add_argument("--datasets", nargs="+", default=DATASETS)
     ap.add_argument("--per-dataset", type=int, default=6)
     ap.add_argument("--hard", action="store_true", help="the HARD pairs instead of the first --per-dataset")
-    ap.add_argument("--tracked", default='{"choice_stage": "trilateration", "zoomout_all": true}',
-                    help="TrackedOptions as JSON (default: the choice at the trilateration stage, and every survivor "
-                    "through ZoomOut anyway, so that both choices can be read from one run)")
+    ap.add_argument("--tracked", default='{"zoomout_all": true}',
+                    help="TrackedOptions as JSON (default: every survivor finished by ZoomOut, so that the choice "
+                    "among any of them can be read from one run)")
     args = ap.parse_args(argv)
     if not DATA.is_dir():
         print(f"{DATA} not found: this benchmark needs the shared data set", file=sys.stderr)

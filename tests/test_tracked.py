@@ -53,18 +53,19 @@ def test_the_default_is_the_tracked_method_with_a_dense_map(demo, demo_result):
         demo[0].n_vertices
 
 
-def test_zoomout_finishes_the_best_two_on_their_trilaterated_maps(demo, demo_result):
+def test_zoomout_finishes_the_best_few_on_their_trilaterated_maps(demo, demo_result):
     # ZoomOut of a survivor does not depend on the others: a finished map is the same whichever survivors are
     # finished, and with zoomout_all the evidence of the finished maps is that of the run that finishes all.
-    top2 = demo_result.tracked
+    top = demo_result.tracked
+    j = demo_result.config.tracked.zoomout_top
     full = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_top=4))).tracked
     both = isojax.match(demo[0], demo[1], isojax.MatchConfig(
         tracked=isojax.TrackedOptions(zoomout_all=True))).tracked
     survivors = full.choice["survivors"]
-    assert len(survivors) > 2 and top2.choice["survivors"] == both.choice["survivors"] == survivors
+    assert len(survivors) > j and top.choice["survivors"] == both.choice["survivors"] == survivors
     assert full.choice["contenders"] == survivors and "trilateration_scores" not in full.choice
-    c = top2.choice
-    assert sorted(c["trilateration_scores"], key=c["trilateration_scores"].get)[:2] == [str(h) for h in
+    c = top.choice
+    assert sorted(c["trilateration_scores"], key=c["trilateration_scores"].get)[:j] == [str(h) for h in
                                                                                         c["contenders"]]
     assert c["winner"] in c["contenders"] and set(c["scores"]) == {str(h) for h in c["contenders"]}
     assert both.choice["zoomout_terms"] == full.choice["terms"] and "zoomout_terms" not in c
@@ -72,7 +73,7 @@ def test_zoomout_finishes_the_best_two_on_their_trilaterated_maps(demo, demo_res
         {k: c[k] for k in ("winner", "margin", "contenders")}
     for h, m in full.survivor_maps.items():
         np.testing.assert_array_equal(both.survivor_maps[h], m)
-        same = np.array_equal(top2.survivor_maps[h], m)
+        same = np.array_equal(top.survivor_maps[h], m)
         assert same == (h in c["contenders"])  # the others keep their trilaterated maps
     assert c["winner"] == full.choice["winner"]  # on the demo pair the two rules agree
     one = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_top=1))).tracked
