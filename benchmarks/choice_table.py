@@ -1,0 +1,104 @@
+"""The choice of `TrackedOptions.zoomout_top` read off `choice_records.py` output: for each j, the map the tracked
+method picks when ZoomOut finishes the best j survivors (by the choice's evidence on their trilaterated maps), scored
+against the ground truth; then j chosen leave one group out.
+
+    python benchmarks/choice_table.py 'RUNS*.jsonl' ['HARD*.jsonl']
+
+The records must hold every survivor finished (``zoomout_all=True``, the default of choice_records.py). Groups: the
+datasets of RUNS, and the HARD runs as one more group (FAUST across subjects and the long jumps printed apart).
+"""
+
+from __future__ import annotations
+
+import collections
+import glob
+import json
+import sys
+
+import numpy as np
+
+from isojax.config import ChoiceWeights
+from isojax.tracked.choice import choose
+
+W = ChoiceWeights()
+JS = (4, 3, 2, 1)
+
+
+def load(pattern: str) -> list[dict]:
+    return [json.loads(line) for f in sorted(glob.glob(pattern)) for line in open(f)]
+
+
+def pick(r: dict, j: int) -> dict:
+    """The scores of the survivor the method picks when ZoomOut finishes the best ``j``."""
+    c = r["choice"]
+    surv = [int(s) for s in c["survivors"]]
+    finished = {int(k): v for k, v in c["zoomout_terms"].items()}
+    if j >= len(surv):
+        return r["survivors"][str(choose(finished, W, surv).winner)]
+    first = ({int(k): v for k, v in c["trilateration_scores"].items()} if "trilateration_scores" in c
+             else choose({int(k): v for k, v in c["terms"].items()}, W, surv).scores)
+    top = sorted(first, key=first.get)[:j]
+    return r["survivors"][str(top[0] if j == 1 else choose(finished, W, top).winner)]
+
+
+def table(rows: list[dict]) -> None:
+    by = collections.defaultdict(list)
+    for r in rows:
+        by[r["group"]].append(r)
+    by["all"] = rows
+    print("| dataset | runs | confused: all 4 / best 3 / best 2 / best 1 | direct D_ground: all 4 / best 3 / best 2 | "
+          "dense error: all 4 / best 3 / best 2 | within 0.05: all 4 / best 3 / best 2 |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for g in sorted(by, key=lambda x: (x == "all", x)):
+        P = {j: [pick(r, j) for r in by[g]] for j in JS}
+        conf = " / ".join(str(sum(x["confused"] for x in P[j])) for j in JS)
+        dg = " / ".join(f"{np.mean([x['d_ground'] for x in P[j]]):.3f}r" for j in JS[:3])
+        de = " / ".join(f"{np.mean([x['dense_mean'] for x in P[j]]):.4f}" for j in JS[:3])
+        w5 = " / ".join(f"{100 * np.mean([x['dense_within_005'] for x in P[j]]):.1f}%" for j in JS[:3])
+        print(f"| {g} | {len(by[g])} | {conf} | {dg} | {de} | {w5} |")
+    for j in JS[1:]:
+        differ = sum(pick(r, j) is not pick(r, 4) for r in rows)
+        print(f"best {j}: the winner differs from finishing all on {differ} of {len(rows)} runs")
+
+
+def main(argv=None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if not args:
+        print(__doc__, file=sys.stderr)
+        return 2
+    rows = load(args[0])
+    for r in rows:
+        r["group"] = r["dataset"]
+    hard = load(args[1]) if len(args) > 1 else []
+    for r in hard:
+        r["group"] = "hard: FAUST across subjects" if r["dataset"] == "faust_5k_bcicp" else \
+            "hard: long jumps (4 sequences)"
+    print(f"{len(rows)} runs")
+    table(rows)
+    if hard:
+        print(f"\n{len(hard)} hard runs")
+        table(hard)
+
+    def acc(rs, j):
+        s = [pick(r, j) for r in rs]
+        return sum(x["confused"] for x in s), float(np.mean([x["dense_mean"] for x in s]))
+
+    def ok(rs, j):
+        (c, d), (c0, d0) = acc(rs, j), acc(rs, 4)
+        return c <= c0 and d <= d0 + 0.001
+
+    print("\nleave one group out: zoomout_top = the smallest j whose picks on the other groups are confused no more "
+          "often than finishing all and at most 0.001 worse in mean dense error")
+    everything = rows + [dict(r, group="hard") for r in hard]
+    for g in sorted({r["group"] for r in everything}):
+        train = [r for r in everything if r["group"] != g]
+        test = [r for r in everything if r["group"] == g]
+        j = next(j for j in (1, 2, 3, 4) if ok(train, j))
+        (c, e), (c0, e0) = acc(test, j), acc(test, 4)
+        print(f"  {g}: zoomout_top={j}; held out {len(test)} runs: confused {c} (all finished {c0}), dense error "
+              f"{e:.4f} (all finished {e0:.4f})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
