@@ -23,6 +23,8 @@ import tempfile
 import warnings
 from pathlib import Path
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import DATA  # noqa: E402
 
@@ -47,23 +49,36 @@ HARD = {
 }
 
 
-def survivor_scores(result, geo_src, geo_tgt, gt) -> dict:
-    """Each survivor's map scored as if it had won: direct D_ground (units of r), confused, dense error."""
+def survivor_scores(result, geo_src, geo_tgt, gt, n_probes: int = 200) -> dict:
+    """Each survivor's map scored as if it had won: direct D_ground (units of r), confused, dense error; and how far
+    its images lie from the winner's (``from_winner``: the mean target geodesic distance between the two maps' images
+    of ``n_probes`` seeded source vertices, units of r; no ground truth in it)."""
+    maps = result.tracked.survivor_maps
+    win = maps[result.tracked.choice["winner"]]
+    probes = np.random.default_rng(0).choice(len(win), min(n_probes, len(win)), replace=False)
+    ok = win[probes] >= 0
+    rows = geo_tgt.rows(geo_tgt.mesh.from_file_index(win[probes][ok])) / geo_tgt.diameter
     out = {}
-    for h, m in result.tracked.survivor_maps.items():
+    for h, m in maps.items():
         alt = dataclasses.replace(result, images=m[result.base_idx_src], dense_map=m, ground_truth=None)
         s = score_result(alt, geo_src, geo_tgt, gt).ground_truth
+        other = geo_tgt.mesh.from_file_index(np.maximum(m[probes][ok], 0))
         out[str(h)] = dict(d_ground=s["d_ground"] / result.radius, confused=s["confused"],
-                           dense_mean=s["dense_mean"], dense_within_005=s["dense_within_005"])
+                           dense_mean=s["dense_mean"], dense_within_005=s["dense_within_005"],
+                           from_winner=float(rows[np.arange(len(other)), other].mean() / result.radius))
     return out
+
+
+#: ``--faust-cross``: every pose of FAUST's subject 0 against every pose of its subject 1 (100 pairs).
+FAUST_CROSS = [(f"tr_reg_{i:03d}", f"tr_reg_{10 + j:03d}") for i in range(10) for j in range(10)]
 
 
 def _pairs(name: str, args) -> list:
     ds = open_dataset(DATA / name)
-    if not args.hard:
+    if not (args.hard or args.faust_cross):
         return ds.pairs(limit=args.per_dataset)
     with tempfile.NamedTemporaryFile("w", suffix=".txt", delete=False) as f:
-        f.write("".join(f"{a} {b}\n" for a, b in HARD[name]))
+        f.write("".join(f"{a} {b}\n" for a, b in (FAUST_CROSS if args.faust_cross else HARD[name])))
     try:
         return ds.pairs(pairs_file=f.name)
     finally:
@@ -77,6 +92,7 @@ def main(argv=None) -> int:
     ap.add_argument("--datasets", nargs="+", default=DATASETS)
     ap.add_argument("--per-dataset", type=int, default=6)
     ap.add_argument("--hard", action="store_true", help="the HARD pairs instead of the first --per-dataset")
+    ap.add_argument("--faust-cross", action="store_true", help="the 100 FAUST_CROSS pairs instead")
     ap.add_argument("--tracked", default='{"zoomout_all": true}',
                     help="TrackedOptions as JSON (default: every survivor finished by ZoomOut, so that the choice "
                     "among any of them can be read from one run)")
@@ -94,7 +110,8 @@ def main(argv=None) -> int:
         for seed in args.seeds:
             cache = ShapeCache(seed, proto["shuffle"], proto["move"])
             config = isojax.MatchConfig(tracked=json.loads(args.tracked)).replace(sampling=proto["sampling"], seed=seed)
-            for name in (d for d in args.datasets if not args.hard or d in HARD):
+            names = ["faust_5k_bcicp"] if args.faust_cross else [d for d in args.datasets if not args.hard or d in HARD]
+            for name in names:
                 for pair in _pairs(name, args):
                     if (name, pair.name, seed) in done:
                         continue

@@ -71,14 +71,15 @@ def _tracked_summary(d: dict) -> list[str]:
     tr = d["tracked"]
     c = tr["choice"]
     n_h, n_s = len(tr["hypotheses"]), len(c["survivors"])
+    cont = c.get("contenders", c["survivors"])
     winner = tr["hypotheses"][c["winner"]]
     lines = [f"bases: {d['n_source_bases']} on the source, each mapped to a target vertex; patch radius r = "
              f"{d['radius']:.4g} of the maximum geodesic distance",
              "distances below are in units of r = patch radius (0 = perfect; 1 = off by one patch radius)",
-             f"hypotheses: {n_h} candidate maps tracked from r to r/2, {n_s} kept after the orientation check; "
-             f"hypothesis {c['winner']} chosen at the dense level"
-             + (f" over {c['runner_up']} by a margin of {c['margin']:.3f}" if c["runner_up"] >= 0 else "")
-             + (" (ambiguous: below 0.05)" if c["runner_up"] >= 0 and c["margin"] < 0.05 else ""),
+             f"hypotheses: {n_h} candidate maps tracked from r to r/2, {n_s} kept after the orientation check"
+             + (f", the best {len(cont)} of them finished by ZoomOut" if len(cont) < n_s else "")
+             + f"; hypothesis {c['winner']} chosen at the dense level"
+             + (f" over {c['runner_up']} by a margin of {c['margin']:.3f}" if c["runner_up"] >= 0 else ""),
              f"  D_iso   (mean isometric distortion, Eq. 1)  {_f(winner['d_iso_coarse'])} -> {_f(d['d_iso'])} (the "
              "winner base to base at r -> its images at the refined vertices)",
              f"  orientation: {_pct(d['orientation'])} of neighboring base triples keep their orientation",
