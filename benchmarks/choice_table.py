@@ -32,7 +32,8 @@ def pick(r: dict, j: int) -> dict:
     """The scores of the survivor the method picks when ZoomOut finishes the best ``j``."""
     c = r["choice"]
     surv = [int(s) for s in c["survivors"]]
-    finished = {int(k): v for k, v in c["zoomout_terms"].items()}
+    # Every survivor finished: their evidence is zoomout_terms, or the choice's own terms when all were contenders.
+    finished = {int(k): v for k, v in c.get("zoomout_terms", c["terms"]).items()}
     if j >= len(surv):
         return r["survivors"][str(choose(finished, W, surv).winner)]
     first = ({int(k): v for k, v in c["trilateration_scores"].items()} if "trilateration_scores" in c

@@ -254,10 +254,10 @@ class TrackedOptions:
       weights: `ChoiceWeights`, the evidence's weights in the choice.
       zoomout_top: how many survivors ZoomOut finishes before the final choice: the best this many by the same
         evidence measured on their trilaterated maps (a ZoomOut costs more than everything else a survivor needs).
-        At least ``survivors``: every survivor is finished and the choice weighs every finished map (isojax before
-        0.4); 1: the choice on the trilaterated maps stands. Chosen on 192 runs (docs/results.md section 0, "Which
-        survivors ZoomOut finishes"): 3 picked as finishing all did on all but one run (an equally good map), 2 on
-        all but 4 of them, one of which became a confusion on a cross-subject FAUST pair.
+        At least ``survivors`` (the default): every survivor is finished and the choice weighs every finished map;
+        1: the choice on the trilaterated maps stands. Fewer is faster and flips more often on hard pairs: on 300
+        cross-subject FAUST runs 3 confused 56 and 2 confused 74 where finishing all confused 52 (the 144 runs of
+        docs/results.md section 0 read the same for 4, 3 and 2; "Which survivors ZoomOut finishes" there).
       zoomout_all: finish every survivor by ZoomOut even so: `survivor_maps` then holds every survivor's finished
         map (the runner-up's included) and the choice report the evidence of those maps (``zoomout_terms``). Else a
         survivor that was not finished keeps its trilaterated map.
@@ -287,7 +287,7 @@ class TrackedOptions:
     probes: int = 2000
     wks_energies: int = 32
     weights: ChoiceWeights = ChoiceWeights()
-    zoomout_top: int = 3
+    zoomout_top: int = 4
     zoomout_all: bool = False
     exact_isometry: bool = True
     exact_tol: float = 1e-5
@@ -338,7 +338,7 @@ _TRACKED_RULES = {
     "probes": _int(1, why="vertices the rigidity is measured at (default 2000)"),
     "wks_energies": _int(2, why="energies of the wave kernel signature (default 32)"),
     "weights": _nested(ChoiceWeights, "ChoiceWeights(spectral_residual=1.0, ...) or a dict of weights"),
-    "zoomout_top": _int(1, why="survivors finished by ZoomOut before the final choice (default 3)"),
+    "zoomout_top": _int(1, why="survivors finished by ZoomOut before the final choice (default 4: all)"),
     "zoomout_all": _flag,
     "exact_isometry": _flag,
     "exact_tol": _real(0.0, why="a normalised distance (default 1e-5)"),

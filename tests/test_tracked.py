@@ -56,11 +56,12 @@ def test_the_default_is_the_tracked_method_with_a_dense_map(demo, demo_result):
 def test_zoomout_finishes_the_best_few_on_their_trilaterated_maps(demo, demo_result):
     # ZoomOut of a survivor does not depend on the others: a finished map is the same whichever survivors are
     # finished, and with zoomout_all the evidence of the finished maps is that of the run that finishes all.
-    top = demo_result.tracked
-    j = demo_result.config.tracked.zoomout_top
-    full = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_top=4))).tracked
+    j = 3
+    full = demo_result.tracked  # the default finishes all 4
+    assert demo_result.config.tracked.zoomout_top >= len(full.choice["survivors"])
+    top = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_top=j))).tracked
     both = isojax.match(demo[0], demo[1], isojax.MatchConfig(
-        tracked=isojax.TrackedOptions(zoomout_all=True))).tracked
+        tracked=isojax.TrackedOptions(zoomout_top=j, zoomout_all=True))).tracked
     survivors = full.choice["survivors"]
     assert len(survivors) > j and top.choice["survivors"] == both.choice["survivors"] == survivors
     assert full.choice["contenders"] == survivors and "trilateration_scores" not in full.choice

@@ -6,8 +6,8 @@ vertex given an image. It goes beyond the paper (whose method stays `MatchConfig
     prune                fine-level orientation (mirrors), duplicates, the best few by D_iso   (hypotheses)
     per survivor         vertex-level refinement of its fine matches, dense map by local
                          trilateration                                                         (dense)
-    contenders           the best ``zoomout_top`` (3) by the choice's evidence on those maps, each
-                         finished by ZoomOut restricted to local candidates                    (dense, choice)
+    contenders           every survivor, or the best ``zoomout_top`` by the choice's evidence on those
+                         maps, finished by ZoomOut restricted to local candidates              (dense, choice)
     choose               among the contenders' finished maps: spectral residual, functional-map
                          commutativity, local rigidity, WKS and mean-curvature agreement
                          (no ground truth)                                                     (choice)
