@@ -112,12 +112,14 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         finish(contenders)
     else:
         first_choice, contenders = None, [int(s) for s in survivors]
+    # Each map's evidence is its own: with zoomout_all the contenders' terms are read from every finished map's.
+    finished = terms_of(maps) if early and opts.zoomout_all else terms_of({h: maps[h] for h in contenders})
     final = first_choice if len(contenders) == 1 and first_choice is not None else \
-        choose(terms_of({h: maps[h] for h in contenders}), opts.weights, contenders)  # zoomout_top=1: the first stands
+        choose({h: finished[h] for h in contenders}, opts.weights, contenders)  # zoomout_top=1: the first stands
     report = final._replace(
         survivors=[int(s) for s in survivors], contenders=contenders,
         trilateration_scores=None if first_choice is None else first_choice.scores,
-        zoomout_terms=terms_of(maps) if early and opts.zoomout_all else None)
+        zoomout_terms=finished if early and opts.zoomout_all else None)
     maps = {h: maps.get(h, first.get(h)) for h in matched}  # a survivor that lost keeps its trilaterated map
     dense, exact = maps[report.winner][0], False
     if opts.exact_isometry:
