@@ -9,10 +9,15 @@
    the files, geodesics included, each in a fresh process: with an empty geodesic cache, then from that cache, then
    from it with JAX's persistent compilation cache warm too; peak memory (VmHWM) of each process.
 3. One pair, warm, cached shapes: ``match_many([pair])`` against ``match(pair)``.
+4. ``--tracked``: the default (tracked) method end to end on the ordered pairs of the first ``--shapes`` FAUST shapes
+   (all 20: 380 pairs), each run in a fresh process from the files: pair by pair in one process (``workers=0``),
+   then over ``--workers`` processes (one core each, `isojax._many_worker`), then again from the geodesic cache
+   (spectra included) and a warm compilation cache; each run's dense maps are compared with the first's.
 
 Timings on a shared machine are noisy; compare the ratios, measured in one process (or back to back).
 
     python benchmarks/bench_many.py [--n 50 100 200] [--batches 1 8 64 512] [--repeats 3] [--skip-e2e]
+    python benchmarks/bench_many.py --tracked [--shapes 20] [--workers 2]
 """
 
 from __future__ import annotations
@@ -113,9 +118,13 @@ if args["compile_cache"]:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
 t1 = time.perf_counter()
-res = isojax.match_many(pairs, isojax.MatchConfig.paper(), cache_dir=args["cache"], workers=args["workers"],
-                        progress=False, errors="return")
+config = isojax.MatchConfig() if args.get("tracked") else isojax.MatchConfig.paper()
+res = isojax.match_many(pairs, config, cache_dir=args["cache"], workers=args["workers"], progress=False,
+                        errors="return")
 t2 = time.perf_counter()
+if args.get("maps"):
+    import numpy as np
+    np.savez(args["maps"], *[r.dense_map if isinstance(r, isojax.MatchResult) else np.zeros(0) for r in res])
 bad = sum(not isinstance(r, isojax.MatchResult) for r in res)
 tm = {}
 for r in res:
@@ -128,10 +137,12 @@ print("@@RESULT " + json.dumps(dict(import_s=t1 - t0, match_many_s=t2 - t1, pair
 """
 
 
-def e2e(cache: str, workers, compile_cache: str | None) -> dict:
+def e2e(cache: str, workers, compile_cache: str | None, *, shapes: int = 20, tracked: bool = False,
+        maps: str | None = None) -> dict:
     env = dict(os.environ)
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
-    args = dict(paths=[str(p) for p in faust_paths()], cache=cache, workers=workers, compile_cache=compile_cache)
+    args = dict(paths=[str(p) for p in faust_paths()[:shapes]], cache=cache, workers=workers,
+                compile_cache=compile_cache, tracked=tracked, maps=maps)
     t = C.now()
     p = subprocess.run([sys.executable, "-c", _E2E, json.dumps(args)], capture_output=True, text=True, env=env,
                        cwd=str(C.REPO), timeout=1800)
@@ -162,6 +173,41 @@ def one_pair(repeats: int = 20) -> tuple[float, float]:
     return C.median(t_one), C.median(t_many)
 
 
+def tracked_e2e(shapes: int, workers: int) -> None:
+    """Section 4: the default method over the ordered pairs of the first ``shapes`` FAUST shapes, fresh processes."""
+    import numpy as np
+
+    n = shapes * (shapes - 1)
+    print(f"## End to end, the default (tracked) method: FAUST 5k, the {n} ordered pairs of the first {shapes} shapes, "
+          "fresh processes\n", flush=True)
+    rows, first = [], None
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, cache, w, cc in [
+            ("pair by pair (workers=0), empty geodesic cache", "g0", 0, None),
+            (f"workers={workers}, empty geodesic cache", "g1", workers, None),
+            (f"workers={workers}, from the geodesic cache, filling a compile cache", "g1", workers, "cc"),
+            (f"workers={workers}, from both caches", "g1", workers, "cc"),
+        ]:
+            out = os.path.join(tmp, f"maps{len(rows)}.npz")
+            r = e2e(os.path.join(tmp, cache), w, None if cc is None else os.path.join(tmp, cc), shapes=shapes,
+                    tracked=True, maps=out)
+            if "error" in r:
+                rows.append([label, "FAILED: " + r["error"][:80]] + [C.DASH] * 6)
+            else:
+                maps = np.load(out)
+                maps = [maps[k] for k in sorted(maps.files, key=lambda k: int(k.split("_")[1]))]
+                first = maps if first is None else first
+                same = sum(np.array_equal(a, b) for a, b in zip(first, maps, strict=True))
+                rows.append([label, C.fmt_s(r["wall_s"]), C.fmt_s(r["match_many_s"]),
+                             f"{r['match_many_s'] / r['pairs']:.2f}", C.fmt_s(r["stages"].get("shapes", 0.0)),
+                             f"{r['pairs'] - r['failed']}/{r['pairs']}", f"{same}/{len(maps)}",
+                             C.fmt_mib(r["peak_mib"])])
+            print("  " + " | ".join(rows[-1]), flush=True)
+    print()
+    print(C.markdown_table(["run", "wall s", "match_many s", "s/pair", "shapes s", "pairs",
+                            "maps as the first run's", "peak MiB (parent)"], rows))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, nargs="+", default=[50, 100, 200])
@@ -169,8 +215,14 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skip-e2e", action="store_true")
     ap.add_argument("--skip-throughput", action="store_true")
+    ap.add_argument("--tracked", action="store_true", help="section 4 only: the default method end to end")
+    ap.add_argument("--shapes", type=int, default=20, help="with --tracked: the first N FAUST shapes (N(N-1) pairs)")
+    ap.add_argument("--workers", type=int, default=2, help="with --tracked: worker processes")
     a = ap.parse_args()
     print(f"# {C.command_line()}\n# {C.machine_line()}\n")
+    if a.tracked:
+        tracked_e2e(a.shapes, a.workers)
+        return
     if not a.skip_throughput:
         print("## JAX stages only, warm (geodesics cached); pairs/s\n")
         print("A batch's pairs are grouped by padded size (one stage_batch call per size, as match_many does).\n",

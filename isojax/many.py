@@ -12,6 +12,7 @@ The results equal `match`'s pair by pair (tested).
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 from collections.abc import Iterator
 
@@ -46,8 +47,10 @@ def match_many(pairs, config: MatchConfig = MatchConfig(), *, ground_truth=None,
       config: one `MatchConfig` for every pair.
       ground_truth: None, or one entry per pair in the forms `match` takes (None for a pair without one); a single
         string (``"identity"``) applies to every pair.
-      workers: processes that load shapes and run their Dijkstra in parallel, one shape at a time (opt-in; None or
-        0: none). They are started with "spawn": guard a script's entry point with ``if __name__ == "__main__":``.
+      workers: processes that load shapes and run their Dijkstra in parallel, one shape at a time, and on a CPU run
+        the tracked method's pairs, each worker with XLA on one thread and each shape shipped to it once
+        (`isojax._many_worker`; opt-in; None or 0: none, the pairs one after the other here). They are started
+        with "spawn": guard a script's entry point with ``if __name__ == "__main__":``.
       cache_dir: a folder for the geodesic cache (`isojax.geometry.geocache`): shapes found there skip Dijkstra, new
         ones are added. None: no disk cache.
       devices: JAX devices the pair axis is sharded over (default: ``jax.local_devices()``).
@@ -102,7 +105,8 @@ def iter_match_many(pairs, config: MatchConfig = MatchConfig(), *, ground_truth=
             bar.update()
             yield i, e
         shapes = {i: (g_s, g_t) for i, g_s, g_t, _, _ in ready}
-        for i, res, timings in _results(ready, config, devices, int(batch_size), batching):
+        for i, res, timings in _results(ready, config, devices, int(batch_size), batching, workers,
+                                        book.spectrum_k):
             if not isinstance(res, IsojaxError):
                 res = with_repairs(res, *shapes[i])
             if not isinstance(res, IsojaxError) and truths[i] is not None:
@@ -124,9 +128,11 @@ def iter_match_many(pairs, config: MatchConfig = MatchConfig(), *, ground_truth=
         bar.close()
 
 
-def _results(ready, config: MatchConfig, devices, batch_size: int, batching: str):
+def _results(ready, config: MatchConfig, devices, batch_size: int, batching: str, workers: int = 0,
+             spectrum_k: int | None = None):
     """``(i, result or IsojaxError, timings)`` of every ready pair: the paper's method batched
-    (`isojax.paper.engine.run_pairs`), the tracked method pair by pair, the pairs spread over the devices in turn."""
+    (`isojax.paper.engine.run_pairs`), the tracked method pair by pair, the pairs spread over the devices in turn,
+    or with ``workers`` on a CPU over that many processes (`_in_processes`)."""
     import jax
 
     devices = tuple(jax.local_devices() if devices is None else devices)
@@ -135,7 +141,11 @@ def _results(ready, config: MatchConfig, devices, batch_size: int, batching: str
     if config.method == "paper":
         yield from run_pairs(ready, config, devices, batch_size, vectorize=_BATCHING[batching])
         return
+    if workers and len(ready) > 1 and all(d.platform == "cpu" for d in devices):
+        yield from _in_processes(ready, config, workers, spectrum_k)
+        return
     run = METHODS[config.method]
+    keep = {id(g): g.cached_sources() for _, g_s, g_t, _, _ in ready for g in (g_s, g_t)}
     for j, (i, g_s, g_t, b_s, b_t) in enumerate(ready):
         timer = StageTimer()
         try:
@@ -143,7 +153,83 @@ def _results(ready, config: MatchConfig, devices, batch_size: int, batching: str
                 result = run(g_s, g_t, b_s, b_t, config, timer)
         except IsojaxError as e:
             result = e
+        finally:  # the rows this pair added (its refined images') go: hundreds of pairs would fill the memory
+            for g in (g_s, g_t):
+                g.forget_rows_except(keep[id(g)])
         yield i, result, timer.totals()
+
+
+#: Pairs in flight per worker process (one running, one waiting, so a worker never idles for the parent).
+_IN_FLIGHT = 2
+#: How far down the queue a free worker looks for a pair whose shapes it already holds.
+_LOOKAHEAD = 16
+
+
+def _in_processes(ready, config: MatchConfig, workers: int, spectrum_k):
+    """The tracked method's pairs over ``workers`` processes (`isojax._many_worker`), one pool of one process each,
+    so that a shape is shipped to a worker once: a free worker takes the first pair among the next few whose shapes it
+    holds most of. Yields ``(i, result, timings)`` as pairs finish; a pair whose worker died is matched here."""
+    import concurrent.futures as cf
+    import multiprocessing
+
+    from . import _many_worker
+
+    ids: dict = {}  # id(MeshGeodesics) -> shape index in this call
+    geos: list = []
+    for _, g_s, g_t, _, _ in ready:
+        for g in (g_s, g_t):
+            if id(g) not in ids:
+                ids[id(g)] = len(geos)
+                geos.append(g)
+    ctx = multiprocessing.get_context("spawn")
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [None]
+    cache = _many_worker.jax_cache_settings()
+    pools = [cf.ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_many_worker.init,
+                                    initargs=(config, cache, cores[w % len(cores)]))
+             for w in range(min(workers, len(ready)))]
+    held: list[set] = [set() for _ in pools]
+    flying: dict = {}  # future -> (worker, ready entry)
+    queue = list(ready)
+    try:
+        while queue or flying:
+            for w in range(len(pools)):
+                while queue and sum(v[0] == w for v in flying.values()) < _IN_FLIGHT:
+                    window = queue[:_LOOKAHEAD]
+                    pick = max(range(len(window)), key=lambda j: (
+                        (ids[id(window[j][1])] in held[w]) + (ids[id(window[j][2])] in held[w]), -j))
+                    entry = queue.pop(pick)
+                    i, g_s, g_t, b_s, b_t = entry
+                    s, t = ids[id(g_s)], ids[id(g_t)]
+                    ship = {k: _many_worker.payload_of(geos[k], spectrum_k) for k in {s, t} - held[w]}
+                    try:
+                        f = pools[w].submit(_many_worker.run_pair, i, ship, s, t, b_s, b_t)
+                    except (cf.BrokenExecutor, RuntimeError, OSError):
+                        yield _here(entry, config)
+                        continue
+                    held[w].update(ship)
+                    flying[f] = (w, entry)
+            done, _ = cf.wait(flying, return_when=cf.FIRST_COMPLETED)
+            for f in done:
+                w, entry = flying.pop(f)
+                try:
+                    yield f.result()
+                except (cf.BrokenExecutor, OSError, EOFError):  # the worker died: this pair is matched here
+                    held[w].clear()
+                    yield _here(entry, config)
+    finally:
+        for p in pools:
+            p.shutdown(wait=False, cancel_futures=True)
+
+
+def _here(entry, config: MatchConfig):
+    """One ready pair matched in this process: ``(i, result or IsojaxError, timings)``."""
+    i, g_s, g_t, b_s, b_t = entry
+    timer = StageTimer()
+    try:
+        result = METHODS[config.method](g_s, g_t, b_s, b_t, config, timer)
+    except IsojaxError as e:
+        result = e
+    return i, result, timer.totals()
 
 
 def _truths(ground_truth, n: int) -> list:

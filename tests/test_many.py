@@ -1,5 +1,6 @@
 """match_many: equal to match pair by pair, padded pairs and batch copies carry no weight, no recompilation of a
-second batch, per-pair errors, processes over shapes and the disk cache, sharding over 4 forced CPU devices."""
+second batch, per-pair errors, processes over shapes and the disk cache, sharding over 4 forced CPU devices, the
+tracked method pair by pair (its rows dropped after each pair) and over worker processes."""
 
 from __future__ import annotations
 
@@ -159,3 +160,36 @@ def test_match_many_runs_the_soft_solver_like_match(blob):
     for (a, b), r in zip([(blob, moved), (moved, blob)], many, strict=True):
         one = isojax.match(a, b, cfg)
         np.testing.assert_array_equal(r.paper.perm, one.paper.perm)
+
+
+def test_the_tracked_method_pair_by_pair_keeps_only_the_shapes_rows(shapes):
+    # A pair's refinement adds hundreds of Dijkstra rows to its target (30 MB at 5K vertices): match_many drops
+    # them after the pair, so hundreds of pairs do not fill the memory; the maps are match's.
+    geos = [isojax.MeshGeodesics(m) for m in shapes[:2]]
+    pairs = [(geos[0], geos[1]), (geos[1], geos[0])]
+    got = match_many(pairs)
+    held = [g.n_cached for g in geos]
+    for (a, b), r in zip(pairs, got, strict=True):
+        want = isojax.match(a.mesh, b.mesh)
+        np.testing.assert_array_equal(r.dense_map, want.dense_map)
+        assert r.tracked.choice["winner"] == want.tracked.choice["winner"]
+    isojax.match(*pairs[0])  # match itself keeps every row it computed
+    assert geos[1].n_cached > held[1]
+    keep = geos[0].cached_sources()
+    geos[0].rows([0, 1, 2])
+    geos[0].forget_rows_except(keep)
+    assert geos[0].cached_sources() == keep
+
+
+@pytest.mark.slow
+def test_the_tracked_method_over_worker_processes_equals_match(shapes):
+    # workers=2: the pairs over two processes pinned to one core each, every shape shipped once per worker.
+    pairs = [(shapes[0], shapes[1]), (shapes[1], shapes[2]), (shapes[2], shapes[0]), (shapes[0], shapes[2])]
+    got = match_many(pairs, workers=2)
+    for (a, b), r in zip(pairs, got, strict=True):
+        want = isojax.match(a, b)
+        np.testing.assert_array_equal(r.dense_map, want.dense_map)
+        assert r.tracked.choice["winner"] == want.tracked.choice["winner"]
+        assert r.tracked.choice["scores"] == pytest.approx(want.tracked.choice["scores"], rel=1e-5)
+        assert r.repairs == want.repairs
+        assert {"shapes", "hypotheses", "zoomout", "total"} <= set(r.timings)

@@ -25,7 +25,7 @@ LAYERS = [
     ("methods", ("isojax.paper", "isojax.tracked")),
     ("scoring", ("isojax.eval.groundtruth", "isojax.eval.metrics", "isojax.eval.scoring", "isojax.eval.datasets",
                  "isojax.eval.protocol", "isojax.eval.peers", "isojax.eval")),
-    ("drivers", ("isojax.pipeline", "isojax.many")),
+    ("drivers", ("isojax.pipeline", "isojax.many", "isojax._many_worker")),
     ("evaluation", ("isojax.eval.records", "isojax.eval.reports", "isojax.eval.distributed",
                     "isojax.eval.evaluation")),
     ("user", ("isojax.cli", "isojax.demo", "isojax.viz", "isojax.__main__")),

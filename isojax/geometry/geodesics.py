@@ -236,6 +236,20 @@ class MeshGeodesics:
         for s, row in zip(sources.tolist(), rows, strict=True):
             self._rows.setdefault(s, row)
 
+    def cached_sources(self) -> frozenset:
+        """The vertices whose full rows are cached now."""
+        return frozenset(self._rows)
+
+    def forget_rows_except(self, keep) -> None:
+        """Drop every cached row whose source is not in ``keep`` (a set of vertices, e.g. an earlier
+        `cached_sources`). `isojax.match_many` keeps a shape's base rows and drops what one pair's refinement added:
+        about 800 rows (30 MB at 5K vertices) a pair, which over hundreds of pairs would fill the memory."""
+        drop = [s for s in self._rows if s not in keep]
+        for s in drop:
+            del self._rows[s]
+        if drop:
+            self._block = None
+
     def clear(self) -> None:
         """Drop the cached rows (the diameter estimate is kept)."""
         keep = self.__dict__.get("diameter")
