@@ -2,10 +2,15 @@
 method picks when ZoomOut finishes the best j survivors (by the choice's evidence on their trilaterated maps), scored
 against the ground truth; then j chosen leave one group out.
 
-    python benchmarks/choice_table.py 'RUNS*.jsonl' ['HARD*.jsonl']
+    python benchmarks/choice_table.py 'RUNS*.jsonl' ['HARD*.jsonl' ['CROSS*.jsonl']]
 
 The records must hold every survivor finished (``zoomout_all=True``, the default of choice_records.py). Groups: the
 datasets of RUNS, and the HARD runs as one more group (FAUST across subjects and the long jumps printed apart).
+
+Then `TrackedOptions.zoomout_gap`: ZoomOut finishes the survivors (at most 4) whose score on their trilaterated map
+is within g of the best's; for each g of a grid the picks on every group, then g chosen leave one group out (the
+datasets of RUNS, HARD and CROSS each a group): the smallest g whose picks on the other groups are confused no more
+often than finishing all and at most 0.0005 worse in mean dense error.
 """
 
 from __future__ import annotations
@@ -40,6 +45,53 @@ def pick(r: dict, j: int) -> dict:
              else choose({int(k): v for k, v in c["terms"].items()}, W, surv).scores)
     top = sorted(first, key=first.get)[:j]
     return r["survivors"][str(top[0] if j == 1 else choose(finished, W, top).winner)]
+
+
+def first_scores(r: dict) -> dict:
+    """Every survivor's choice score on its trilaterated map."""
+    c = r["choice"]
+    if "trilateration_scores" in c:
+        return {int(k): v for k, v in c["trilateration_scores"].items()}
+    return choose({int(k): v for k, v in c["terms"].items()}, W, [int(s) for s in c["survivors"]]).scores
+
+
+def pick_gap(r: dict, g: float) -> tuple[dict, int]:
+    """``(scores of the pick, survivors finished)`` when ZoomOut finishes those within ``g`` of the best."""
+    c = r["choice"]
+    finished = {int(k): v for k, v in c.get("zoomout_terms", c["terms"]).items()}
+    first = first_scores(r)
+    best = min(first.values())
+    top = [h for h in sorted(first, key=first.get) if first[h] - best <= g]
+    win = top[0] if len(top) == 1 else choose(finished, W, top).winner
+    return r["survivors"][str(win)], len(top)
+
+
+GAPS = (0.1, 0.25, 0.5, 0.75, 0.9, 1.0, 1.5, 2.0, float("inf"))
+
+
+def gap_section(groups: dict[str, list[dict]]) -> None:
+    def acc(rs, g):
+        P = [pick_gap(r, g) for r in rs]
+        return (sum(p["confused"] for p, _ in P), float(np.mean([p["dense_mean"] for p, _ in P])),
+                float(np.mean([n for _, n in P])))
+
+    print("\nzoomout_gap g: confused / mean dense error / survivors finished (mean), per group of runs")
+    print("| g | " + " | ".join(f"{k} ({len(v)} runs)" for k, v in groups.items()) + " |")
+    print("|---|" + "---:|" * len(groups))
+    for g in GAPS:
+        cells = [f"{c} / {d:.4f} / {n:.2f}" for c, d, n in (acc(v, g) for v in groups.values())]
+        print(f"| {'all' if g == float('inf') else g} | " + " | ".join(cells) + " |")
+    everything = [dict(r, group=r.get("group", k)) for k, v in groups.items() for r in v]
+    print("\nleave one group out: zoomout_gap = the smallest g whose picks on the other groups are confused no more "
+          "often than finishing all and at most 0.0005 worse in mean dense error")
+    for grp in sorted({r["group"] for r in everything}):
+        train = [r for r in everything if r["group"] != grp]
+        test = [r for r in everything if r["group"] == grp]
+        c0, d0, _ = acc(train, float("inf"))
+        g = next(g for g in GAPS if (lambda c, d, n: c <= c0 and d <= d0 + 0.0005)(*acc(train, g)))
+        (c, d, n), (ca, da, na) = acc(test, g), acc(test, float("inf"))
+        print(f"  {grp}: zoomout_gap={g}; held out {len(test)} runs: confused {c} (all finished {ca}), dense error "
+              f"{d:.4f} (all finished {da:.4f}), survivors finished {n:.2f} of {na:.2f}")
 
 
 def table(rows: list[dict]) -> None:
@@ -98,6 +150,15 @@ def main(argv=None) -> int:
         (c, e), (c0, e0) = acc(test, j), acc(test, 4)
         print(f"  {g}: zoomout_top={j}; held out {len(test)} runs: confused {c} (all finished {c0}), dense error "
               f"{e:.4f} (all finished {e0:.4f})")
+    cross = load(args[2]) if len(args) > 2 else []
+    for r in cross:
+        r["group"] = "FAUST across subjects (all 100 pairs)"
+    groups = {"the 144": rows}
+    if hard:
+        groups["hard"] = [dict(r, group="hard") for r in hard]
+    if cross:
+        groups["cross-subject FAUST"] = cross
+    gap_section(groups)
     return 0
 
 

@@ -59,11 +59,13 @@ def _interval(lo, hi, lo_open: bool, hi_open: bool) -> str:
     return f"in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
 
 
-def _real(lo=None, hi=None, *, lo_open=False, hi_open=False, why=""):
+def _real(lo=None, hi=None, *, lo_open=False, hi_open=False, optional=False, why=""):
     def rule(name, value):
+        if optional and value is None:
+            return None
         a = _scalar(value, "iuf")
         if a is None:
-            _fail(name, value, "must be a number", why)
+            _fail(name, value, "must be a number" + (" or None" if optional else ""), why)
         x = float(a)
         if not math.isfinite(x):
             _fail(name, value, "must be a finite number", why)
@@ -258,6 +260,12 @@ class TrackedOptions:
         1: the choice on the trilaterated maps stands. Fewer is faster and flips more often on hard pairs: on 300
         cross-subject FAUST runs 3 confused 56 and 2 confused 74 where finishing all confused 52 (the 144 runs of
         docs/results.md section 0 read the same for 4, 3 and 2; "Which survivors ZoomOut finishes" there).
+      zoomout_gap: of those, ZoomOut finishes only the survivors whose choice score on their trilaterated map is
+        within this of the best survivor's (None: the best ``zoomout_top``, whatever their scores). A survivor whose
+        trilaterated map is far behind has never been the right pick once it was finished: on the 492 recorded runs
+        of docs/results.md section 0 ("Which survivors ZoomOut finishes") the default 0.9, chosen leave one group out
+        (0.9 in 9 of the 10 folds), picks what finishing all picks on every one of the 144 runs and 48 hard runs,
+        finishing 2.2 and 3.0 of their 3.9 survivors, and confuses as many of the 300 cross-subject FAUST runs.
       zoomout_all: finish every survivor by ZoomOut even so: `survivor_maps` then holds every survivor's finished
         map (the runner-up's included) and the choice report the evidence of those maps (``zoomout_terms``). Else a
         survivor that was not finished keeps its trilaterated map.
@@ -288,6 +296,7 @@ class TrackedOptions:
     wks_energies: int = 32
     weights: ChoiceWeights = ChoiceWeights()
     zoomout_top: int = 4
+    zoomout_gap: float | None = 0.9
     zoomout_all: bool = False
     exact_isometry: bool = True
     exact_tol: float = 1e-5
@@ -339,6 +348,7 @@ _TRACKED_RULES = {
     "wks_energies": _int(2, why="energies of the wave kernel signature (default 32)"),
     "weights": _nested(ChoiceWeights, "ChoiceWeights(spectral_residual=1.0, ...) or a dict of weights"),
     "zoomout_top": _int(1, why="survivors finished by ZoomOut before the final choice (default 4: all)"),
+    "zoomout_gap": _real(0.0, optional=True, why="a difference of choice scores (default 0.9; None: no gap)"),
     "zoomout_all": _flag,
     "exact_isometry": _flag,
     "exact_tol": _real(0.0, why="a normalised distance (default 1e-5)"),

@@ -72,6 +72,7 @@ BAD_TRACKED = {
     "weights": [{"spectral_residual": -1.0}, {"colour": 1.0}, "equal", {"spectral_residual": NAN}, {k: 0.0 for k in (
         "spectral_residual", "commutativity", "rigidity", "wks", "curvature")}],
     "zoomout_top": [0, 1.5, None],
+    "zoomout_gap": [-0.1, "0.9", float("nan")],
     "zoomout_all": ["yes", 1],
     "exact_isometry": ["yes", 1],
     "exact_tol": [-1e-5, NAN],

@@ -57,11 +57,13 @@ def test_zoomout_finishes_the_best_few_on_their_trilaterated_maps(demo, demo_res
     # ZoomOut of a survivor does not depend on the others: a finished map is the same whichever survivors are
     # finished, and with zoomout_all the evidence of the finished maps is that of the run that finishes all.
     j = 3
-    full = demo_result.tracked  # the default finishes all 4
-    assert demo_result.config.tracked.zoomout_top >= len(full.choice["survivors"])
-    top = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_top=j))).tracked
+    full = isojax.match(demo[0], demo[1], isojax.MatchConfig(
+        tracked=isojax.TrackedOptions(zoomout_gap=None))).tracked  # all 4 finished
+    assert isojax.TrackedOptions().zoomout_top >= len(full.choice["survivors"])
+    top = isojax.match(demo[0], demo[1], isojax.MatchConfig(
+        tracked=isojax.TrackedOptions(zoomout_top=j, zoomout_gap=None))).tracked
     both = isojax.match(demo[0], demo[1], isojax.MatchConfig(
-        tracked=isojax.TrackedOptions(zoomout_top=j, zoomout_all=True))).tracked
+        tracked=isojax.TrackedOptions(zoomout_top=j, zoomout_gap=None, zoomout_all=True))).tracked
     survivors = full.choice["survivors"]
     assert len(survivors) > j and top.choice["survivors"] == both.choice["survivors"] == survivors
     assert full.choice["contenders"] == survivors and "trilateration_scores" not in full.choice
@@ -77,6 +79,12 @@ def test_zoomout_finishes_the_best_few_on_their_trilaterated_maps(demo, demo_res
         same = np.array_equal(top.survivor_maps[h], m)
         assert same == (h in c["contenders"])  # the others keep their trilaterated maps
     assert c["winner"] == full.choice["winner"]  # on the demo pair the two rules agree
+    # The default: the survivors within zoomout_gap of the best on their trilaterated maps are finished.
+    gap = demo_result.tracked.choice
+    tri = {int(h): v for h, v in gap["trilateration_scores"].items()}
+    assert gap["contenders"] == sorted((h for h in tri if tri[h] - min(tri.values()) <= 0.9), key=tri.get)
+    assert gap["contenders"][0] == int(min(tri, key=tri.get)) and gap["winner"] == full.choice["winner"]
+    np.testing.assert_array_equal(demo_result.dense_map, full.survivor_maps[full.choice["winner"]])
     one = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_top=1))).tracked
     scores = one.choice["trilateration_scores"]
     assert one.choice["winner"] == int(min(scores, key=scores.get)) and one.choice["contenders"] == [one.choice[

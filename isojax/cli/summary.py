@@ -77,7 +77,8 @@ def _tracked_summary(d: dict) -> list[str]:
              f"{d['radius']:.4g} of the maximum geodesic distance",
              "distances below are in units of r = patch radius (0 = perfect; 1 = off by one patch radius)",
              f"hypotheses: {n_h} candidate maps tracked from r to r/2, {n_s} kept after the orientation check"
-             + (f", the best {len(cont)} of them finished by ZoomOut" if len(cont) < n_s else "")
+             + (f", the best {len(cont)} of them (on their trilaterated maps) finished by ZoomOut" if len(cont) < n_s
+               else "")
              + f"; hypothesis {c['winner']} chosen at the dense level"
              + (f" over {c['runner_up']} by a margin of {c['margin']:.3f}" if c["runner_up"] >= 0 else ""),
              f"  D_iso   (mean isometric distortion, Eq. 1)  {_f(winner['d_iso_coarse'])} -> {_f(d['d_iso'])} (the "

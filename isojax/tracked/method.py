@@ -6,8 +6,9 @@ vertex given an image. It goes beyond the paper (whose method stays `MatchConfig
     prune                fine-level orientation (mirrors), duplicates, the best few by D_iso   (hypotheses)
     per survivor         vertex-level refinement of its fine matches, dense map by local
                          trilateration                                                         (dense)
-    contenders           every survivor, or the best ``zoomout_top`` by the choice's evidence on those
-                         maps, finished by ZoomOut restricted to local candidates              (dense, choice)
+    contenders           the survivors whose choice score on those maps is within ``zoomout_gap`` of the
+                         best (at most ``zoomout_top``), finished by ZoomOut restricted to
+                         local candidates                                                      (dense, choice)
     choose               among the contenders' finished maps: spectral residual, functional-map
                          commutativity, local rigidity, WKS and mean-curvature agreement
                          (no ground truth)                                                     (choice)
@@ -82,7 +83,9 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         images = {h: refine_images(geo_tgt, lm, fine.b_tgt.base_idx[np.maximum(fine_hyp.perm[h], 0)], matched[h],
                                    rounds=opts.refine_rounds, scale=opts.refine_scale * r, n_cand=n_refine)
                   for h in matched}
-    nv, early = geo_src.n_vertices, opts.zoomout_top < len(survivors)  # early: a first choice picks the contenders
+    # early: a first choice on the trilaterated maps picks the contenders ZoomOut finishes
+    nv, early = geo_src.n_vertices, opts.zoomout_top < len(survivors) or (
+        opts.zoomout_gap is not None and len(survivors) > 1)
     with timer("dense"):  # trilateration from the refined matches
         n_cand = candidate_count(lm.rows, fine.radius, geo_tgt.n_vertices, geo_src.n_vertices,
                                  factor=opts.candidate_factor)
@@ -108,7 +111,10 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
     finish(matched if not early or opts.zoomout_all else ())
     if early:  # the best few on their trilaterated maps are finished by ZoomOut, and the choice made among them
         first_choice = choose(terms_of(first), opts.weights, survivors)
-        contenders = sorted(first_choice.scores, key=first_choice.scores.get)[: opts.zoomout_top]
+        ranked = sorted(first_choice.scores, key=first_choice.scores.get)
+        best = first_choice.scores[ranked[0]]
+        contenders = [h for h in ranked[: opts.zoomout_top] if opts.zoomout_gap is None or
+                      first_choice.scores[h] - best <= opts.zoomout_gap]
         finish(contenders)
     else:
         first_choice, contenders = None, [int(s) for s in survivors]
