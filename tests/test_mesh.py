@@ -352,6 +352,19 @@ def test_off_variants_are_read(tmp_path, content):
     np.testing.assert_array_equal(mesh.faces, [[0, 1, 2]])
 
 
+def test_off_tables_and_ragged_lines_read_alike(tmp_path):
+    # A file that is one table of numbers is read by NumPy's parser, anything else line by line: the same mesh.
+    table = "OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n3 0 1 2\n3 1 3 2\n"
+    ragged = "OFF\n4 2 0\n0 0 0\n1 0 0 9 9 9\n0 1 0\n1 1 0\n3 0 1 2\n3 1 3 2 255 0 0\n"
+    meshes = []
+    for name, content in (("table", table), ("ragged", ragged)):
+        (tmp_path / f"{name}.off").write_text(content)
+        meshes.append(load_mesh(tmp_path / f"{name}.off"))
+    np.testing.assert_array_equal(meshes[0].vertices, meshes[1].vertices)
+    np.testing.assert_array_equal(meshes[0].faces, meshes[1].faces)
+    np.testing.assert_array_equal(meshes[0].faces, [[0, 1, 2], [1, 3, 2]])
+
+
 def test_off_face_out_of_range_is_check_4(tmp_path):
     path = tmp_path / "out_of_range.off"
     path.write_text("OFF\n3 1 0\n" + TRI + "3 0 1 9\n")

@@ -479,6 +479,16 @@ def _read_off(path: Path, name: str) -> tuple[np.ndarray, np.ndarray | None]:
         fail(body[nv + nf], f"{len(body) - nv - nf} more line(s) after the {nv} vertices and {nf} faces its header "
              "announces: its counts are wrong or the file holds extra data")
 
+    # The common case, one table of numbers each, read by NumPy's C parser: splitting every line in Python made tens
+    # of thousands of lists, and the cyclic garbage collector then walked every object of the process (after a
+    # match, JAX's), 0.25 s instead of 0.1 s to load a 5K pair. Anything else is read line by line and named below.
+    V = _table([lines[i] for i in body[:nv]], np.float64, 3)
+    if V is not None and nf == 0:
+        return V[:, :3].copy(), None
+    if V is not None:
+        F = _table([lines[i] for i in body[nv:]], np.int64, 4)
+        if F is not None and F.shape[1] == 4 and (F[:, 0] == 3).all():
+            return V[:, :3].copy(), F[:, 1:4].copy()
     vtok = [lines[i].split()[:3] for i in body[:nv]]
     try:
         V = np.array(vtok, dtype=np.float64)
@@ -524,6 +534,18 @@ def _read_off(path: Path, name: str) -> tuple[np.ndarray, np.ndarray | None]:
         F.extend((c[0], c[j], c[j + 1]) for j in range(1, k - 1))  # a fan from the first corner
     return V, np.array(F, dtype=np.int64).reshape(-1, 3)
 
+
+
+def _table(lines: list[str], dtype, min_columns: int) -> np.ndarray | None:
+    """``lines`` as one ``[len, c]`` table of numbers (``c >= min_columns``), or None when they are not one (a
+    short line, a word, a row longer than another: the caller then reads them line by line)."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            a = np.loadtxt(lines, dtype=dtype, ndmin=2, comments=None)
+    except (ValueError, OverflowError, TypeError):
+        return None
+    return a if a.shape == (len(lines), a.shape[1]) and a.shape[1] >= min_columns else None
 
 
 def _as_vertices(V, name: str) -> np.ndarray:
