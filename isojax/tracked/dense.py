@@ -232,7 +232,7 @@ def candidate_count(S_rows: np.ndarray, radius: float, n_vertices_tgt: int, n_ve
 
 def target_neighborhoods(V_tgt: np.ndarray, n_nb: int) -> np.ndarray:
     """``[Vt, n_nb]`` int32: each target vertex's ``n_nb`` nearest vertices in 3D (itself first)."""
-    _, idx = cKDTree(V_tgt).query(V_tgt, k=min(n_nb, len(V_tgt)))
+    _, idx = cKDTree(V_tgt).query(V_tgt, k=min(n_nb, len(V_tgt)), workers=-1)
     return np.asarray(idx, dtype=np.int32).reshape(len(V_tgt), -1)
 
 
