@@ -17,7 +17,7 @@
 Timings on a shared machine are noisy; compare the ratios, measured in one process (or back to back).
 
     python benchmarks/bench_many.py [--n 50 100 200] [--batches 1 8 64 512] [--repeats 3] [--skip-e2e]
-    python benchmarks/bench_many.py --tracked [--shapes 20] [--workers 2]
+    python benchmarks/bench_many.py --tracked [--shapes 20] [--workers 2] [--no-serial]
 """
 
 from __future__ import annotations
@@ -173,7 +173,7 @@ def one_pair(repeats: int = 20) -> tuple[float, float]:
     return C.median(t_one), C.median(t_many)
 
 
-def tracked_e2e(shapes: int, workers: int) -> None:
+def tracked_e2e(shapes: int, workers: int, serial: bool = True) -> None:
     """Section 4: the default method over the ordered pairs of the first ``shapes`` FAUST shapes, fresh processes."""
     import numpy as np
 
@@ -187,7 +187,7 @@ def tracked_e2e(shapes: int, workers: int) -> None:
             (f"workers={workers}, empty geodesic cache", "g1", workers, None),
             (f"workers={workers}, from the geodesic cache, filling a compile cache", "g1", workers, "cc"),
             (f"workers={workers}, from both caches", "g1", workers, "cc"),
-        ]:
+        ][0 if serial else 1:]:
             out = os.path.join(tmp, f"maps{len(rows)}.npz")
             r = e2e(os.path.join(tmp, cache), w, None if cc is None else os.path.join(tmp, cc), shapes=shapes,
                     tracked=True, maps=out)
@@ -218,10 +218,11 @@ def main() -> None:
     ap.add_argument("--tracked", action="store_true", help="section 4 only: the default method end to end")
     ap.add_argument("--shapes", type=int, default=20, help="with --tracked: the first N FAUST shapes (N(N-1) pairs)")
     ap.add_argument("--workers", type=int, default=2, help="with --tracked: worker processes")
+    ap.add_argument("--no-serial", action="store_true", help="with --tracked: skip the pair-by-pair run")
     a = ap.parse_args()
     print(f"# {C.command_line()}\n# {C.machine_line()}\n")
     if a.tracked:
-        tracked_e2e(a.shapes, a.workers)
+        tracked_e2e(a.shapes, a.workers, serial=not a.no_serial)
         return
     if not a.skip_throughput:
         print("## JAX stages only, warm (geodesics cached); pairs/s\n")
