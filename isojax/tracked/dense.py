@@ -496,8 +496,8 @@ def snap_exact(geo_tgt, dense: np.ndarray, lm: Landmarks, *, k: int, n_cand: int
                tol: float) -> tuple[np.ndarray, bool]:
     """A dense map snapped to an exact isometry where the pair is one.
 
-    When at least a quarter of the landmarks' image distances agree with the source's to ``tol``, the landmarks'
-    images are moved by `exact_votes` (a majority of exactly placed points outvotes a wrongly placed limb) and every
+    When at least a quarter of the landmarks' image distances agree with the source's to ``tol`` (after a probe of
+    16 landmarks agreeing on at least 5%), the landmarks' images are moved by `exact_votes` (a majority of exactly placed points outvotes a wrongly placed limb) and every
     vertex by `exact_dense`. On any other pair nothing agrees that closely and the map is returned unchanged, at the
     cost of one Dijkstra row per landmark.
 
@@ -508,6 +508,14 @@ def snap_exact(geo_tgt, dense: np.ndarray, lm: Landmarks, *, k: int, n_cand: int
     n = lm.n
     m = lm.mask[:n]
     D = np.asarray(lm.D)[:n, :n]
+    # A probe first: the rows of 16 landmarks' images. A pair that is no exact isometry agrees nowhere (about 0%
+    # of the distances, where an exact one agrees on most), so below 5% the other rows (0.25 s of a 16K pair)
+    # are not computed; at or above it the test below decides, as without the probe.
+    probe = np.flatnonzero(m)[:16]
+    if len(probe) >= 4:
+        agree = np.abs(geo_tgt.normalized_rows(img[probe])[:, img] - D[probe]) < tol
+        if agree[m[None, :] & (np.arange(n)[None, :] != probe[:, None])].mean() < 0.05:
+            return dense, False
     for _ in range(2):
         rows = geo_tgt.normalized_rows(img)
         agree = np.abs(rows[:, img] - D) < tol
