@@ -1,11 +1,11 @@
 """What a `isojax.match_many` worker process does for the tracked method (``workers=N`` on a CPU).
 
-Each worker is one process pinned to one core (`init`, before JAX starts in it, so XLA's CPU thread pools are sized
-for that core): unpinned, every process's XLA threads spread over every core and two workers on the 2-core
-development machine matched pairs 1.2x as fast as one process; pinned, 2.1x (0.93 s a FAUST pair against 1.93 s,
-`benchmarks/bench_many.py`). A shape arrives once per worker (`ShapePayload`: its mesh, diameter, base rows, bases and
-spectrum) and is kept for the worker's later pairs; after each pair the rows that pair added are dropped, so a
-worker's memory stays what its shapes brought.
+Each worker is one process pinned to one core (`init`, before JAX starts in it, so XLA's CPU thread pools are sized for
+that core): unpinned, every process's XLA threads spread over every core and two workers on the 2-core development
+machine matched pairs 1.2x as fast as one process; pinned, 2.1x once compiled (0.93 s a FAUST pair against 1.93 s;
+`python benchmarks/bench_many.py --tracked --shapes 8`, compiling included: 1.46 s against 2.20 s). A shape arrives once
+per worker (`ShapePayload`: its mesh, diameter, base rows, bases and spectrum) and is kept for the worker's later pairs;
+after each pair the rows that pair added are dropped, so a worker's memory stays what its shapes brought.
 """
 
 from __future__ import annotations

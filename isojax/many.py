@@ -3,10 +3,12 @@
     shapes: each loaded once; its diameter, bases and Dijkstra rows computed once (`prepare_shape`; in processes
             over shapes with ``workers=N``; from the disk cache `isojax.geometry.geocache` with ``cache_dir``)
     pairs:  the paper's method batched (`isojax.paper.engine`: one call per stage over pairs padded to one size);
-            the tracked method pair by pair on the shared shapes, the pairs spread over the devices
+            the tracked method pair by pair on the shared shapes, the pairs spread over the devices, or with
+            ``workers=N`` on a CPU over N processes pinned to one core each (`isojax._many_worker`)
     scores: with a ground truth, each result scored as `match` scores it (`isojax.eval.scoring`)
 
-The results equal `match`'s pair by pair (tested).
+The results equal `match`'s pair by pair (tested); the tracked method's in worker processes equal those of `match`
+on one core (XLA on one thread rounds its reductions otherwise than on several: a few vertices of a few maps).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ def match_many(pairs, config: MatchConfig = MatchConfig(), *, ground_truth=None,
       ground_truth: None, or one entry per pair in the forms `match` takes (None for a pair without one); a single
         string (``"identity"``) applies to every pair.
       workers: processes that load shapes and run their Dijkstra in parallel, one shape at a time, and on a CPU run
-        the tracked method's pairs, each worker with XLA on one thread and each shape shipped to it once
+        the tracked method's pairs, each worker pinned to one core and each shape shipped to it once
         (`isojax._many_worker`; opt-in; None or 0: none, the pairs one after the other here). They are started
         with "spawn": guard a script's entry point with ``if __name__ == "__main__":``.
       cache_dir: a folder for the geodesic cache (`isojax.geometry.geocache`): shapes found there skip Dijkstra, new
@@ -144,19 +146,14 @@ def _results(ready, config: MatchConfig, devices, batch_size: int, batching: str
     if workers and len(ready) > 1 and all(d.platform == "cpu" for d in devices):
         yield from _in_processes(ready, config, workers, spectrum_k)
         return
-    run = METHODS[config.method]
     keep = {id(g): g.cached_sources() for _, g_s, g_t, _, _ in ready for g in (g_s, g_t)}
-    for j, (i, g_s, g_t, b_s, b_t) in enumerate(ready):
-        timer = StageTimer()
+    for j, entry in enumerate(ready):
         try:
             with jax.default_device(devices[j % len(devices)]):
-                result = run(g_s, g_t, b_s, b_t, config, timer)
-        except IsojaxError as e:
-            result = e
+                yield _here(entry, config)
         finally:  # the rows this pair added (its refined images') go: hundreds of pairs would fill the memory
-            for g in (g_s, g_t):
+            for g in entry[1:3]:
                 g.forget_rows_except(keep[id(g)])
-        yield i, result, timer.totals()
 
 
 #: Pairs in flight per worker process (one running, one waiting, so a worker never idles for the parent).

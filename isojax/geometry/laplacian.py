@@ -111,11 +111,11 @@ def spectrum(mesh, k: int = 80) -> Spectrum:
 
 
 def _shifted_inverse(L: sp.spmatrix, mass: np.ndarray, sigma: float) -> sla.LinearOperator | None:
-    """``(L - sigma M)^-1`` for ARPACK's shift-invert mode, by a sparse LU in SuperLU's symmetric mode (a
-    minimum-degree ordering of A + A^T, no pivoting off the diagonal: the matrix is symmetric positive definite for
-    sigma < 0). eigsh's own LU orders the columns for a general matrix: on a 16K-vertex mesh its factors held 1.37M
-    entries against 0.91M, each solve took 2.75 ms against 1.83 ms, and the spectrum 1.73 s against 1.26 s (the
-    same eigenvalues to 2e-12; the same dense maps on 5 FAUST and jump pairs). None (eigsh's own) if it fails."""
+    """``(L - sigma M)^-1`` for ARPACK's shift-invert mode, by a sparse LU in SuperLU's symmetric mode (a minimum-degree
+    ordering of A + A^T, no pivoting off the diagonal: the matrix is symmetric positive definite for sigma < 0). eigsh's
+    own LU orders the columns for a general matrix: on a 16K-vertex mesh its factors held 1.37M entries against 0.91M,
+    each solve took 2.75 ms against 1.83 ms, and the spectrum 1.73 s against 1.26 s (the same eigenvalues to 2e-12; the
+    same dense maps on 9 FAUST, jump, TOSCA and point-cloud pairs). None (eigsh's own) if it fails."""
     A = (L - sigma * sp.diags(mass)).tocsc()
     try:
         lu = sla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))

@@ -496,10 +496,10 @@ def snap_exact(geo_tgt, dense: np.ndarray, lm: Landmarks, *, k: int, n_cand: int
                tol: float) -> tuple[np.ndarray, bool]:
     """A dense map snapped to an exact isometry where the pair is one.
 
-    When at least a quarter of the landmarks' image distances agree with the source's to ``tol`` (after a probe of
-    16 landmarks agreeing on at least 5%), the landmarks' images are moved by `exact_votes` (a majority of exactly placed points outvotes a wrongly placed limb) and every
-    vertex by `exact_dense`. On any other pair nothing agrees that closely and the map is returned unchanged, at the
-    cost of one Dijkstra row per landmark.
+    When at least a quarter of the landmarks' image distances agree with the source's to ``tol`` (after a probe of 16
+    landmarks agreeing on at least 5%), the landmarks' images are moved by `exact_votes` (a majority of exactly placed
+    points outvotes a wrongly placed limb) and every vertex by `exact_dense`. On any other pair nothing agrees that
+    closely and the map is returned unchanged, at the cost of the probe's 16 Dijkstra rows.
 
     Returns:
       ``(map, snapped)``: the map, and whether the pair was found to be an exact isometry (and the map snapped).

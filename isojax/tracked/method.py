@@ -118,10 +118,13 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         finish(contenders)
     else:
         first_choice, contenders = None, [int(s) for s in survivors]
-    # Each map's evidence is its own: with zoomout_all the contenders' terms are read from every finished map's.
-    finished = terms_of(maps) if early and opts.zoomout_all else terms_of({h: maps[h] for h in contenders})
-    final = first_choice if len(contenders) == 1 and first_choice is not None else \
-        choose({h: finished[h] for h in contenders}, opts.weights, contenders)  # zoomout_top=1: the first stands
+    # Each map's evidence is its own: with zoomout_all the contenders' terms are read from every finished map's. A
+    # lone contender (zoomout_top=1, or alone within zoomout_gap) wins by the first choice: its finished map is not
+    # scored again.
+    alone = len(contenders) == 1 and first_choice is not None
+    finished = terms_of(maps) if early and opts.zoomout_all else {} if alone else \
+        terms_of({h: maps[h] for h in contenders})
+    final = first_choice if alone else choose({h: finished[h] for h in contenders}, opts.weights, contenders)
     report = final._replace(
         survivors=[int(s) for s in survivors], contenders=contenders,
         trilateration_scores=None if first_choice is None else first_choice.scores,
