@@ -45,6 +45,8 @@ _EXPORTS = {
     "pad_pair": "stages.batch",
     "spectral_stage": "stages.batch",
     "refine_stage": "stages.batch",
+    # a new process reads the kernels' traced programs instead of tracing them (the CLI turns it on)
+    "enable_kernel_cache": "_kernels",
     # errors
     "IsojaxError": "errors",
     "MeshError": "errors",

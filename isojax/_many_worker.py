@@ -43,15 +43,18 @@ def payload_of(geo, spectrum_k: int | None) -> ShapePayload:
 
 
 def jax_cache_settings() -> dict:
-    """The parent's persistent compilation cache settings (empty when it has none), for `init`: workers then load
-    the kernels one of them (or an earlier run) compiled instead of each compiling its own."""
+    """The parent's persistent compilation cache settings (empty when it has none) and its folder of traced kernels
+    (`isojax._kernels`), for `init`: workers then load the kernels one of them (or an earlier run) traced and
+    compiled instead of each tracing and compiling its own."""
     import jax
+
+    from . import _kernels
 
     if not jax.config.jax_compilation_cache_dir:
         return {}
     names = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
              "jax_persistent_cache_min_entry_size_bytes")
-    return {n: getattr(jax.config, n) for n in names}
+    return {n: getattr(jax.config, n) for n in names} | {"kernels": _kernels.folder()}
 
 
 def init(config, cache: dict | None = None, core: int | None = None) -> None:
@@ -65,6 +68,10 @@ def init(config, cache: dict | None = None, core: int | None = None) -> None:
     if cache:
         import jax
 
+        from . import _kernels
+
+        cache = dict(cache)
+        _kernels.enable_kernel_cache(cache.pop("kernels", None))
         for name, value in cache.items():
             jax.config.update(name, value)
     _STATE["config"] = config

@@ -35,7 +35,8 @@ def compile_cache_dir() -> Path:
 def _enable_compile_cache() -> None:
     """Turn on JAX's persistent compilation cache for this command (the library itself never does).
 
-    A second run of a command then loads its kernels from disk instead of compiling them (about 1 s of a cold start).
+    A second run of a command then loads its kernels from disk instead of compiling them (about 1 s of a cold start),
+    and their traced programs instead of tracing them again (`isojax._kernels`: about 2 s).
     ``ISOJAX_COMPILE_CACHE=0`` turns it off; a folder that cannot be created is skipped silently.
     """
     if os.environ.get(CACHE_ENV, "").strip().lower() in ("0", "off", "false", "no"):
@@ -50,6 +51,9 @@ def _enable_compile_cache() -> None:
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    from isojax import _kernels
+
+    _kernels.enable_kernel_cache(folder.parent / "kernels")
 
 
 def match(args: argparse.Namespace) -> int:

@@ -13,10 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.optimize
 
+from .._kernels import kernel
+
 __all__ = ["l2_cost", "curvature_cost", "combined_cost", "patch_curvature", "linear_assignment", "hungarian"]
 
 
-@jax.jit
+@kernel
 def l2_cost(coords_src: jax.Array, coords_tgt: jax.Array) -> jax.Array:
     """``[n, m]`` Euclidean distances ||s_hat_i - t_hat_j|| between aligned embeddings (Sec. 5.1)."""
     diff = coords_src[:, None, :] - coords_tgt[None, :, :]
@@ -41,7 +43,7 @@ def curvature_cost(kappa_src, kappa_tgt) -> jax.Array:
     return jnp.abs(jnp.asarray(kappa_src)[:, None] - jnp.asarray(kappa_tgt)[None, :])
 
 
-@jax.jit
+@kernel
 def combined_cost(C_l2, C_kappa, w1=0.5, w2=0.5, mask_src=None, mask_tgt=None):
     """w1 L2 + w2 kappa, each term divided by its mean over the real (i, j) pairs so both weigh in at unit scale."""
     n, m = C_l2.shape
@@ -74,7 +76,7 @@ def linear_assignment(C, mask_src=None, mask_tgt=None) -> np.ndarray:
     return perm
 
 
-@jax.jit
+@kernel
 def hungarian(C: jax.Array, mask_src: jax.Array | None = None, mask_tgt: jax.Array | None = None) -> jax.Array:
     """The same matching as `linear_assignment`, jit- and vmap-able (optax's Hungarian algorithm).
 

@@ -16,13 +16,13 @@ batched over many pairs.
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._kernels import kernel, returned
 from .._timing import no_timer
 from ..config import GreedyOptions, SpectralOptions
 from .assignment import combined_cost, hungarian, l2_cost
@@ -88,6 +88,7 @@ def pad_pair(D_src, D_tgt, size: int | None = None) -> PaddedPair:
     return PaddedPair(pad(D_src, (P, P), dt), pad(D_tgt, (P, P), dt), np.arange(P) < n, np.arange(P) < m, n, m)
 
 
+@returned
 class SpectralOutput(NamedTuple):
     """Output of `spectral_stage` (candidate axis M: the sign patterns kept, in increasing L).
 
@@ -104,7 +105,7 @@ class SpectralOutput(NamedTuple):
     eigvals: jax.Array
 
 
-@functools.partial(jax.jit, static_argnames=("k", "n_candidates", "chunk"))
+@kernel(static_argnames=("k", "n_candidates", "chunk"))
 def spectral_stage(D_src, D_tgt, mask_src, mask_tgt, kappa=None, weights=(0.5, 0.5), *, sigma=1.0, k=6,
                    n_candidates=1, chunk=8) -> SpectralOutput:
     """Sec. 4 and the cost of Sec. 5.1, fused: both embeddings, all 2^K sign scores, the M best patterns' costs.
@@ -130,6 +131,7 @@ def spectral_stage(D_src, D_tgt, mask_src, mask_tgt, kappa=None, weights=(0.5, 0
     return SpectralOutput(patterns=patterns, scores=scores, cost=cost, eigvals=emb.eigvals)
 
 
+@returned
 class Candidates(NamedTuple):
     """M candidate maps of one pair, before and after greedy (leading axis: candidate).
 
@@ -156,7 +158,7 @@ class Candidates(NamedTuple):
         return Candidates(*(np.asarray(x)[c] for x in self))
 
 
-@functools.partial(jax.jit, static_argnames=("mode", "moves", "max_sweeps", "max_neighbors", "max_ties"))
+@kernel(static_argnames=("mode", "moves", "max_sweeps", "max_neighbors", "max_ties"))
 def refine_stage(D_src, D_tgt, perm_initial, mask_src, mask_tgt, *, neighbor_cutoff, tol=1e-7, mode="sequential",
                  moves="paper", max_sweeps=20, max_neighbors=24, max_ties=8) -> Candidates:
     """Sec. 5.2 and Eq. 1-2, fused: the greedy from each of M initial maps, and the isometry measures before and after.

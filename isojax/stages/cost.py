@@ -12,9 +12,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from .._kernels import kernel, returned
+
 __all__ = ["IsometryMeasures", "matched", "isometry_error_matrix", "d_iso", "v_iso", "isometry_measures"]
 
 
+@returned
 class IsometryMeasures(NamedTuple):
     """D_iso, the per-source v_iso and the worst v_iso* of one map, in normalised distance units (divide by r)."""
 
@@ -37,7 +40,7 @@ def isometry_error_matrix(D_src, D_tgt, perm, mask_src=None):
     return jnp.where(w[:, None] & w[None, :], E, 0.0), w
 
 
-@jax.jit
+@kernel
 def d_iso(D_src: jax.Array, D_tgt: jax.Array, perm: jax.Array, mask_src: jax.Array | None = None) -> jax.Array:
     """Eq. (1): the mean over matched pairs (i, j) of |d(s_i, s_j) - d(t_perm_i, t_perm_j)|.
 
@@ -55,7 +58,7 @@ def d_iso(D_src: jax.Array, D_tgt: jax.Array, perm: jax.Array, mask_src: jax.Arr
     return jnp.sum(E) / c**2
 
 
-@jax.jit
+@kernel
 def v_iso(D_src: jax.Array, D_tgt: jax.Array, perm: jax.Array, mask_src: jax.Array | None = None) -> jax.Array:
     """Eq. (2) at the current matches: ``[n]`` v_iso(s_i | perm_i), zero for unmatched or padded sources.
 
@@ -66,7 +69,7 @@ def v_iso(D_src: jax.Array, D_tgt: jax.Array, perm: jax.Array, mask_src: jax.Arr
     return jnp.sum(E, axis=1) / c
 
 
-@jax.jit
+@kernel
 def isometry_measures(D_src, D_tgt, perm, mask_src=None) -> IsometryMeasures:
     """D_iso, v_iso and v_iso* = max_i v_iso(s_i | perm_i) of one map, in one call."""
     v = v_iso(D_src, D_tgt, perm, mask_src)

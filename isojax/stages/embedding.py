@@ -6,11 +6,12 @@ eigenvectors scaled by sqrt(eigenvalue) (Jain & Zhang). Hands ``[n, K]`` coordin
 
 from __future__ import annotations
 
-import functools
 from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+from .._kernels import kernel
 
 __all__ = ["Embedding", "gaussian_affinity", "spectral_embedding"]
 
@@ -74,7 +75,7 @@ def _leading_subspace(A, k, iters, oversample):
     return lam[::-1][:k], (Q @ W)[:, ::-1][:, :k]
 
 
-@functools.partial(jax.jit, static_argnames=("k", "solver", "iters", "oversample"))
+@kernel(static_argnames=("k", "solver", "iters", "oversample"))
 def spectral_embedding(
     D: jax.Array,
     mask: jax.Array | None = None,

@@ -9,12 +9,12 @@ conflict-free subset accepted per round). Hands the final ``perm`` and its D_iso
 
 from __future__ import annotations
 
-import functools
 from typing import Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from .._kernels import kernel
 from .cost import d_iso as _d_iso
 from .cost import matched
 
@@ -246,7 +246,7 @@ def _batched_round(ctx, perm, d_old, moves, max_ties):
     return perm, n_moved
 
 
-@functools.partial(jax.jit, static_argnames=("mode", "moves", "max_sweeps", "max_neighbors", "max_ties"))
+@kernel(static_argnames=("mode", "moves", "max_sweeps", "max_neighbors", "max_ties"))
 def greedy(
     D_src: jax.Array,
     D_tgt: jax.Array,

@@ -7,12 +7,13 @@ pattern (and every score) to the initial matching.
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from .._kernels import kernel
 
 __all__ = ["SignFlipResult", "sign_patterns", "sign_flip_scores", "align_signs"]
 
@@ -37,7 +38,7 @@ def sign_patterns(k: int) -> np.ndarray:
     return np.where((p >> np.arange(k)[None, :]) & 1, -1.0, 1.0).astype(np.float32)
 
 
-@functools.partial(jax.jit, static_argnames=("chunk_size",))
+@kernel(static_argnames=("chunk_size",))
 def sign_flip_scores(
     coords_src: jax.Array,
     coords_tgt: jax.Array,
@@ -79,7 +80,7 @@ def sign_flip_scores(
     return jax.lax.map(score, patterns, batch_size=min(chunk_size, patterns.shape[0]))
 
 
-@functools.partial(jax.jit, static_argnames=("chunk_size",))
+@kernel(static_argnames=("chunk_size",))
 def align_signs(
     coords_src: jax.Array,
     coords_tgt: jax.Array,

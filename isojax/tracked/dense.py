@@ -22,7 +22,6 @@ counts, batch sizes, ZoomOut's schedule) and array shapes trigger recompilation:
 
 from __future__ import annotations
 
-import functools
 import weakref
 from typing import NamedTuple
 
@@ -31,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .._kernels import kernel, returned
 from ..stages.batch import pad
 
 __all__ = ["VERTEX_BUCKET", "vertex_bucket", "RefineResult", "anchor_weights", "refine_vertices", "trilaterate",
@@ -48,6 +48,7 @@ def vertex_bucket(nv: int, step: int = VERTEX_BUCKET) -> int:
     return int(-(-nv // step) * step)
 
 
+@returned
 class RefineResult(NamedTuple):
     """Output of `refine_vertices`.
 
@@ -72,7 +73,7 @@ def anchor_weights(D_S: jax.Array, mask: jax.Array, scale: float | jax.Array | N
     return w
 
 
-@functools.partial(jax.jit, static_argnames=("n_cand", "batch"))
+@kernel(static_argnames=("n_cand", "batch"))
 def refine_vertices(rows_T: jax.Array, D_S: jax.Array, W: jax.Array, mask: jax.Array, *, n_cand: int = 512,
                     batch: int = 16) -> RefineResult:
     """One Jacobi round of vertex-level refinement (all images move at once, from the same rows; the caller
@@ -109,7 +110,7 @@ def refine_vertices(rows_T: jax.Array, D_S: jax.Array, W: jax.Array, mask: jax.A
     return RefineResult(img.astype(jnp.int32), jnp.where(mask, cost, 0.0), jnp.where(mask, cost_old, 0.0))
 
 
-@functools.partial(jax.jit, static_argnames=("k", "n_cand", "batch"))
+@kernel(static_argnames=("k", "n_cand", "batch"))
 def trilaterate(S: jax.Array, T: jax.Array, lm_mask: jax.Array, D_lm: jax.Array, *, k: int = 12, n_cand: int = 256,
                 eps: float | jax.Array = 0.02, batch: int = 128) -> tuple[jax.Array, jax.Array]:
     """Local trilateration of every source vertex from matched landmarks (s_j -> t_j).
@@ -152,7 +153,7 @@ def trilaterate(S: jax.Array, T: jax.Array, lm_mask: jax.Array, D_lm: jax.Array,
     return img.astype(jnp.int32), cost
 
 
-@functools.partial(jax.jit, static_argnames=("batch",))
+@kernel(static_argnames=("batch",))
 def exact_votes(rows_T: jax.Array, D_S: jax.Array, mask: jax.Array, tol: float | jax.Array, *,
                 batch: int = 8) -> tuple[jax.Array, jax.Array, jax.Array]:
     """For each matched point i, the target vertex whose distances to the other points' images agree EXACTLY (within
@@ -184,7 +185,7 @@ def exact_votes(rows_T: jax.Array, D_S: jax.Array, mask: jax.Array, tol: float |
     return best.astype(jnp.int32), votes, now
 
 
-@functools.partial(jax.jit, static_argnames=("k", "n_cand", "batch"))
+@kernel(static_argnames=("k", "n_cand", "batch"))
 def exact_dense(S: jax.Array, T: jax.Array, lm_mask: jax.Array, D_lm: jax.Array, img: jax.Array, *, k: int = 12,
                 n_cand: int = 256, tol: float | jax.Array = 1e-5, quorum: float = 0.75,
                 batch: int = 256) -> jax.Array:
@@ -258,7 +259,7 @@ def functional_map(phi_s: jax.Array, mass_s: jax.Array, phi_t: jax.Array, img: j
 
 
 #: `functional_map`, jitted (``k`` static): the functional map of a dense map that did not come out of ZoomOut.
-map_of = jax.jit(functional_map, static_argnames=("k",))
+map_of = kernel(functional_map, static_argnames=("k",))
 
 
 def _lstsq_map(A: jax.Array, B: jax.Array, active=None, k=None) -> jax.Array:
@@ -292,7 +293,7 @@ def _search(q: jax.Array, emb_t: jax.Array, cand: jax.Array, batch: int) -> tupl
 ZOOMOUT_WIDTH = 16
 
 
-@functools.partial(jax.jit, static_argnames=("k_init", "k_final", "step", "batch"))
+@kernel(static_argnames=("k_init", "k_final", "step", "batch"))
 def zoomout_local(phi_s, mass_s, phi_t, nbrs, img0, sub, *, k_init: int = 10, k_final: int = 80, step: int = 5,
                   batch: int = 64):
     """ZoomOut with the pointwise search restricted to the neighbourhood of each current image.
@@ -335,7 +336,7 @@ def zoomout_local(phi_s, mass_s, phi_t, nbrs, img0, sub, *, k_init: int = 10, k_
     return img.astype(jnp.int32), functional_map(phi_s, mass_s, phi_t, img, k_final)
 
 
-@functools.partial(jax.jit, static_argnames=("k",))
+@kernel(static_argnames=("k",))
 def spectral_residual(phi_s, mass_s, phi_t, img, *, k: int) -> jax.Array:
     """How isometric a dense map looks at spectral scale k: the mass-weighted mean over source vertices of
     ||Phi_S[x] C - Phi_T[img x]||^2 / k with C the map's own functional map (the ZoomOut energy)."""

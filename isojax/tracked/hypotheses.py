@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._kernels import kernel
 from ..config import MatchConfig
 from ..geometry.orientation import neighbor_triples, orientation_agreement, tangent_directions
 from ..geometry.sampling import Bases, sample_fine
@@ -125,7 +126,7 @@ def fine_bases(geo_src, geo_tgt, radius: float, config: MatchConfig) -> tuple[Ba
     return sample_fine(geo_src, radius, config, "fine_source"), sample_fine(geo_tgt, radius, config, "fine_target")
 
 
-@jax.jit
+@kernel
 def fine_prediction_cost(S_fc: jax.Array, T_fc: jax.Array, perm_c: jax.Array, mask_c: jax.Array,
                          mask_ft: jax.Array) -> jax.Array:
     """``[Pf, Pf]`` cost of matching fine source base x to fine target base b under one coarse hypothesis: the mean
