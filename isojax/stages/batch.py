@@ -189,6 +189,7 @@ def refine_stage(D_src, D_tgt, perm_initial, mask_src, mask_tgt, *, neighbor_cut
                       g.n_sweeps, g.converged)
 
 
+@kernel
 def hungarian_all(cost, mask_src, mask_tgt) -> jax.Array:
     """Sec. 5.1 for each candidate: ``[M, P]`` int32 Hungarian matchings of ``[M, P, P]`` costs (optax's, vmapped)."""
     return jax.vmap(hungarian, in_axes=(0, None, None))(cost, mask_src, mask_tgt)

@@ -63,6 +63,7 @@ class RefineResult(NamedTuple):
     cost_old: jax.Array
 
 
+@kernel
 def anchor_weights(D_S: jax.Array, mask: jax.Array, scale: float | jax.Array | None = None) -> jax.Array:
     """``[n, n]`` anchor weights: zero on the diagonal and for masked points; ``exp(-d_S / scale)`` if ``scale`` is
     given (nearer anchors count more: long geodesics carry more non-isometry and Dijkstra error), else uniform."""

@@ -144,6 +144,12 @@ def fine_prediction_cost(S_fc: jax.Array, T_fc: jax.Array, perm_c: jax.Array, ma
     return jnp.where(mask_ft[None, :], C, 1e3)
 
 
+@kernel
+def fine_prediction_costs(S_fc, T_fc, perm_c, mask_c, mask_ft) -> jax.Array:
+    """`fine_prediction_cost` of each hypothesis: ``perm_c`` ``[M, Pc]``, the rest as there; ``[M, Pf_s, Pf_t]``."""
+    return jax.vmap(fine_prediction_cost, in_axes=(None, None, 0, None, None))(S_fc, T_fc, perm_c, mask_c, mask_ft)
+
+
 def carry_to_fine(geo_src, geo_tgt, coarse: Level, fine: Level, hyp: Hypotheses, config: MatchConfig) -> Hypotheses:
     """Every coarse hypothesis carried to the fine level: its fine map predicted from its coarse matches
     (`fine_prediction_cost` + Hungarian, vmapped over hypotheses), then the greedy at the fine level."""
@@ -154,8 +160,7 @@ def carry_to_fine(geo_src, geo_tgt, coarse: Level, fine: Level, hyp: Hypotheses,
     S_fc, T_fc = pad(S_fc, (Pf, Pc), dt), pad(T_fc, (Pf, Pc), dt)
     perm_c = np.full((len(hyp.perm), Pc), -1, dtype=np.int32)
     perm_c[:, : coarse.n] = hyp.perm
-    C = jax.vmap(fine_prediction_cost, in_axes=(None, None, 0, None, None))(
-        S_fc, T_fc, jnp.asarray(perm_c), coarse.pair.mask_src, fine.pair.mask_tgt)
+    C = fine_prediction_costs(S_fc, T_fc, perm_c, coarse.pair.mask_src, fine.pair.mask_tgt)
     p = fine.pair
     perm0 = hungarian_all(C, p.mask_src, p.mask_tgt)
     cands = refine_stage(p.D_src, p.D_tgt, perm0, p.mask_src, p.mask_tgt,
