@@ -1,5 +1,6 @@
-"""A cold start: `import isojax` and `isojax --help` load no JAX, and the CLI's persistent compilation cache goes to
-the per-user folder, or nowhere with ISOJAX_COMPILE_CACHE=0. Each test runs a fresh Python process."""
+"""A cold start: `import isojax` and `isojax --help` load no JAX, and the CLI's persistent compilation cache and kept
+traced programs go to the per-user folder, or nowhere with ISOJAX_COMPILE_CACHE=0. Each test runs a fresh Python
+process."""
 
 from __future__ import annotations
 
@@ -54,6 +55,12 @@ def test_the_cli_fills_its_compile_cache_unless_told_not_to(tmp_path, mesh_files
     p = python(code, env={"XDG_CACHE_HOME": str(on)})
     assert p.returncode == 0, p.stderr
     assert any((on / "isojax" / "jax").iterdir()), "no compiled kernel was cached"
+    kept = sorted(p.name for p in (on / "isojax" / "kernels").glob("*.jax"))
+    assert any(n.startswith("zoomout_local-") for n in kept), kept  # the traced programs too (isojax._kernels)
+    # A second process reads them: no new program is written.
+    p2 = python(code, env={"XDG_CACHE_HOME": str(on)})
+    assert p2.returncode == 0, p2.stderr
+    assert sorted(p.name for p in (on / "isojax" / "kernels").glob("*.jax")) == kept
     p = python(code, env={"XDG_CACHE_HOME": str(off), "ISOJAX_COMPILE_CACHE": "0"})
     assert p.returncode == 0, p.stderr
     assert not (off / "isojax").exists()
