@@ -6,6 +6,7 @@ r = 0.1, default settings), and scored densely against ground truth on the targe
     python benchmarks/bench_real_meshes.py points        # point cloud vs point cloud, mesh vs point cloud, mesh vs mesh
     python benchmarks/bench_real_meshes.py resolution    # 5K source vs 3K (decimated) and 20K (remeshed) targets
     python benchmarks/bench_real_meshes.py shortcuts     # a point cloud's graph geodesics against its mesh's
+    python benchmarks/bench_real_meshes.py substitute    # which estimate a confused cloud run goes wrong by
 
 Dense error: mean over 1000 sampled source vertices of the geodesic distance on the target MESH from the true image
 to the image, in units of sqrt(target area) (a point cloud is scored on the mesh its points come from). Confused:
@@ -230,11 +231,83 @@ def shortcuts(names=("tr_reg_001", "tr_reg_009", "tr_reg_002", "tr_reg_013", "tr
                   f"{np.mean(~np.isfinite(Rp[far])):.2%} |", flush=True)
 
 
+def _substituted(cloud, mesh, part: str):
+    """``cloud`` (a `Mesh` without faces, from ``mesh``'s vertices) with one part of its estimated geometry replaced
+    by ``mesh``'s own: ``"normals"`` (the mesh's vertex normals), ``"laplacian"`` (its cotangent Laplacian and
+    areas) or ``"graph"`` (its edges as the geodesic graph)."""
+    import copy
+
+    import scipy.sparse as sp
+
+    from isojax.geometry.laplacian import cotangent_laplacian
+    from isojax.geometry.orientation import vertex_normals
+
+    k2m = mesh.file_vertex[cloud.vertex_index]  # cloud point -> mesh vertex
+    g = copy.copy(cloud.cloud)
+    if part == "normals":
+        g._normals_and_neighbors = (vertex_normals(mesh.vertices, mesh.faces)[k2m], g._normals_and_neighbors[1])
+    elif part == "laplacian":
+        L = cotangent_laplacian(mesh.vertices, mesh.faces).tocsr()[k2m][:, k2m].tolil()
+        L.setdiag(0)
+        L = L.tocsr()
+        g.L, g.mass = sp.csr_matrix(L - sp.diags(np.asarray(L.sum(axis=1)).ravel())), np.asarray(mesh.vertex_areas)[k2m]
+    else:
+        m2k = np.full(mesh.n_vertices, -1)
+        m2k[k2m] = np.arange(len(k2m))
+        e = m2k[np.asarray(mesh.edges)]
+        g.edges = np.unique(np.sort(e[(e >= 0).all(axis=1)], axis=1), axis=0)
+    g.__dict__.pop("angle_defects", None)
+    out = cloud.replace()
+    out.__dict__.pop("_edges_and_counts", None)
+    out.__dict__["cloud"] = g
+    return out
+
+
+def substitute(seeds=(0, 1, 2)) -> None:
+    """The 48 point-cloud runs of `points`; each confused one run again with one estimate of both clouds replaced by
+    their meshes' (normals, Laplacian, geodesic graph): the estimate whose replacement ends the confusion is the one
+    it went wrong by."""
+    from isojax.eval.scoring import score_result
+
+    parts = ("normals", "laplacian", "graph")
+    fixed = dict.fromkeys(parts, 0)
+    n_confused = 0
+    for label, folder, pairs in (("FAUST", FAUST, FAUST_PAIRS), ("TOSCA", TOSCA, TOSCA_PAIRS)):
+        for a, b in pairs:
+            gt = truth(folder, a, b)
+            Va, Fa = arrays(folder / f"{a}.off")
+            Vb, Fb = arrays(folder / f"{b}.off")
+            for seed in seeds:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", IsojaxWarning)
+                    clouds = isojax.load_mesh(Va), shuffle_and_move(Vb, seed=seed)
+                    meshes = isojax.load_mesh((Va, Fa)), shuffle_and_move((Vb, Fb), seed=seed).mesh
+                g = clouds[1].carry(gt)
+                row = {}
+                for part in ("as estimated",) + parts:
+                    s, t = clouds[0], clouds[1].mesh
+                    if part != "as estimated":
+                        s, t = _substituted(s, meshes[0], part), _substituted(t, meshes[1], part)
+                    geo_s, geo_t = isojax.MeshGeodesics(s), isojax.MeshGeodesics(t)
+                    r = isojax.match(geo_s, geo_t, isojax.MatchConfig(seed=seed))
+                    row[part] = bool(score_result(r, geo_s, geo_t, g).ground_truth["confused"])
+                    if not row["as estimated"]:
+                        break
+                n_confused += row["as estimated"]
+                for part in parts:
+                    fixed[part] += row["as estimated"] and not row.get(part, True)
+                print(f"  {label} {a}->{b} seed {seed}: " + ", ".join(
+                    f"{k} {'confused' if v else 'right'}" for k, v in row.items()), flush=True)
+    print(f"\n{n_confused} of {len(seeds) * 16} cloud runs confused; the confusion ends with the mesh's "
+          + ", ".join(f"{k} in {v}" for k, v in fixed.items()))
+
+
 def main() -> int:
     if not DATA.is_dir():
         print(f"{DATA} not found: this benchmark needs the shared data set", file=sys.stderr)
         return 2
-    parts = {"defects": defects, "points": points, "resolution": resolution, "shortcuts": shortcuts}
+    parts = {"defects": defects, "points": points, "resolution": resolution, "shortcuts": shortcuts,
+             "substitute": substitute}
     todo = sys.argv[1:] or list(parts)
     for p in todo:
         if p not in parts:

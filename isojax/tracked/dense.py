@@ -354,7 +354,10 @@ def local_rigidity(P: np.ndarray, Q: np.ndarray, nbr_mask: np.ndarray) -> np.nda
     w = nbr_mask.astype(np.float64)
     cnt = np.maximum(w.sum(1), 1.0)
     mp, mq = (w @ P) / cnt[:, None], (w @ Q) / cnt[:, None]
-    H = np.einsum("ns,sa,sb->nab", w, P, Q) - cnt[:, None, None] * mp[:, :, None] * mq[:, None, :]
+    # sum_s w_ns P_sa Q_sb as one matrix product with the [s, 9] outer products (a three-operand einsum loops in C
+    # without BLAS: 9.5 ms against 0.4 ms for 110 neighbourhoods of 1000 probes)
+    H = (w @ (P[:, :, None] * Q[:, None, :]).reshape(len(P), 9)).reshape(-1, 3, 3) \
+        - cnt[:, None, None] * mp[:, :, None] * mq[:, None, :]
     pp = w @ np.sum(P * P, 1) - cnt * np.sum(mp * mp, 1)
     qq = w @ np.sum(Q * Q, 1) - cnt * np.sum(mq * mq, 1)
     U, S, Vt = np.linalg.svd(H)
