@@ -12,16 +12,20 @@ import dataclasses
 import functools
 import os
 import re
+import sys
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse
 import scipy.sparse.csgraph
-import trimesh
 
 from ..errors import IsojaxWarning, MeshError, MeshFileError
 from .repair import Repair, examples, face_areas, repair_surface, unique_edges
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = ["Mesh", "load_mesh", "read_arrays", "as_point_cloud", "edge_graph", "inverse_permutation"]
 
@@ -217,6 +221,8 @@ class Mesh:
     def to_trimesh(self) -> trimesh.Trimesh | trimesh.PointCloud:
         """A ``trimesh.Trimesh`` of copies of the arrays, built with ``process=False`` so the vertex order is kept (a
         ``trimesh.PointCloud`` for a point cloud)."""
+        import trimesh
+
         if self.is_point_cloud:
             return trimesh.PointCloud(self.vertices.copy())
         return trimesh.Trimesh(vertices=self.vertices.copy(), faces=self.faces.copy(), process=False)
@@ -343,13 +349,16 @@ def read_arrays(source, *, name: str | None = None) -> tuple[str, np.ndarray, np
 
 
 def _arrays(source, name):
+    # trimesh is imported only where it is needed (0.4 s of a cold start): an OFF file has its own reader, and an
+    # object cannot be a trimesh one unless trimesh was imported
+    tm = sys.modules.get("trimesh")
     if isinstance(source, (str, os.PathLike)):
         label = name if name is not None else os.fspath(source)
         V, F = _read_file(Path(source), label)
-    elif isinstance(source, trimesh.Trimesh):
+    elif tm is not None and isinstance(source, tm.Trimesh):
         label = name if name is not None else "<trimesh>"
         V, F = source.vertices, source.faces
-    elif isinstance(source, trimesh.PointCloud):
+    elif tm is not None and isinstance(source, tm.PointCloud):
         label = name if name is not None else "<trimesh>"
         V, F = source.vertices, None
     elif isinstance(source, (tuple, list)) and len(source) == 2:
@@ -380,6 +389,8 @@ def _read_file(path: Path, name: str) -> tuple[np.ndarray, np.ndarray | None]:
     ext = path.suffix.lower().lstrip(".")
     if ext == "off":
         return _read_off(path, name)
+    import trimesh
+
     formats = trimesh.available_formats()
     if ext not in formats:
         what = f"'.{ext}' is not a mesh format trimesh reads" if ext else "no file extension to tell its format by"

@@ -11,7 +11,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.optimize
 
 from .._kernels import kernel
 
@@ -71,6 +70,8 @@ def linear_assignment(C, mask_src=None, mask_tgt=None) -> np.ndarray:
     rows = np.flatnonzero(np.ones(C.shape[0], bool) if mask_src is None else np.asarray(mask_src))
     cols = np.flatnonzero(np.ones(C.shape[1], bool) if mask_tgt is None else np.asarray(mask_tgt))
     perm = np.full(C.shape[0], -1, dtype=np.int64)
+    import scipy.optimize  # here, not at the top: 0.2 s of a cold start that the default method does not use
+
     r, c = scipy.optimize.linear_sum_assignment(C[np.ix_(rows, cols)])
     perm[rows[r]] = cols[c]
     return perm
