@@ -47,6 +47,17 @@ def mesh_files(tmp_path_factory, blob):
     return d / "a.off", d / "b.off"
 
 
+def test_an_off_file_is_read_without_trimesh(mesh_files):
+    # trimesh takes 0.4 s to import: an OFF file has isojax's own reader, and so does the default method's path
+    p = python("import sys, isojax\n"
+               f"m = isojax.load_mesh({str(mesh_files[0])!r})\n"
+               "import isojax.pipeline, isojax.tracked.method\n"
+               "assert m.n_faces > 0 and 'trimesh' not in sys.modules, 'trimesh was imported'\n"
+               "assert 'scipy.optimize' not in sys.modules, 'scipy.optimize was imported'\n"
+               "print('ok')")
+    assert p.returncode == 0 and p.stdout.strip() == "ok", p.stderr
+
+
 @pytest.mark.slow
 def test_the_cli_fills_its_compile_cache_unless_told_not_to(tmp_path, mesh_files):
     a, b = mesh_files
