@@ -10,12 +10,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax.numpy as jnp
 import numpy as np
 
 from ..config import ChoiceWeights, MatchConfig
 from ..geometry.laplacian import mean_curvature, wks, wks_energies
-from .dense import ZoomOutInputs, local_rigidity, spectral_residual
+from .dense import ZoomOutInputs, local_rigidity, spectral_residual, to_device
 
 __all__ = ["evidence", "ChoiceReport", "choose"]
 
@@ -50,7 +49,7 @@ def evidence(geo_src, geo_tgt, spec_src, spec_tgt, landmark_rows: np.ndarray, zo
         img[: len(d)] = d
         comm = np.linalg.norm(lam_s[:, None] * C - C * lam_t[None, :]) / max(np.linalg.norm(C), 1e-300) / lam_s[-1]
         out.append(dict(
-            spectral_residual=float(spectral_residual(zo.phi_src, zo.mass_src, zo.phi_tgt, jnp.asarray(img, jnp.int32),
+            spectral_residual=float(spectral_residual(zo.phi_src, zo.mass_src, zo.phi_tgt, to_device(img, np.int32),
                                              k=opts.spectral_k)),
             commutativity=float(comm),
             rigidity=float(np.mean(local_rigidity(Vs[probe], Vt[d[probe]], nbr_mask))),

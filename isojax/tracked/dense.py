@@ -63,6 +63,14 @@ class RefineResult(NamedTuple):
     cost_old: jax.Array
 
 
+def to_device(a, dtype=None) -> jax.Array:
+    """A NumPy array on JAX's default device in ``dtype`` (default: its own), canonical for JAX's config (float32 and
+    int32 unless x64 is on). ``jnp.asarray`` traces and compiles a conversion for every new shape (20-35 ms each in a
+    new process) and copies through it (1.1 ms for a [128, 5120] float32 array against 0.3 ms here)."""
+    a = np.asarray(a)
+    return jax.device_put(np.asarray(a, dtype=jax.dtypes.canonicalize_dtype(a.dtype if dtype is None else dtype)))
+
+
 @kernel
 def anchor_weights(D_S: jax.Array, mask: jax.Array, scale: float | jax.Array | None = None) -> jax.Array:
     """``[n, n]`` anchor weights: zero on the diagonal and for masked points; ``exp(-d_S / scale)`` if ``scale`` is
@@ -399,14 +407,14 @@ class Landmarks(NamedTuple):
 
     def target_rows(self, geo_tgt, images) -> jax.Array:
         """``[P, Vt_padded]`` normalised target rows from ``images`` (``[n]`` vertices; padding far, 1e3)."""
-        return jnp.asarray(pad(geo_tgt.normalized_rows(images), (self.size, self.size_tgt), self.D.dtype, 1e3))
+        return to_device(pad(geo_tgt.normalized_rows(images), (self.size, self.size_tgt), self.D.dtype, 1e3))
 
 
 def fine_landmarks(geo_src, geo_tgt, fine) -> Landmarks:
     """The `Landmarks` of a fine `isojax.tracked.hypotheses.Level` (Dijkstra rows from its source bases)."""
     dt = fine.pair.D_src.dtype
     rows = geo_src.normalized_rows(fine.b_src.base_idx)
-    padded = jnp.asarray(pad(rows, (fine.pair.size, vertex_bucket(geo_src.n_vertices)), dt, 10.0))
+    padded = to_device(pad(rows, (fine.pair.size, vertex_bucket(geo_src.n_vertices)), dt, 10.0))
     return Landmarks(fine.b_src.base_idx, rows, padded, jnp.asarray(fine.pair.D_src), np.asarray(fine.pair.mask_src),
                      geo_tgt.n_vertices, vertex_bucket(geo_tgt.n_vertices))
 
@@ -416,7 +424,7 @@ def refine_images(geo_tgt, lm: Landmarks, images: np.ndarray, matched: np.ndarra
     """Up to ``rounds`` rounds of `refine_vertices` (each with fresh Dijkstra rows from the moved images) of the
     landmarks' ``[n]`` target vertices ``images``; ``matched``: ``[P]`` which landmarks have an image; ``n_cand``:
     `refine_vertices`' candidates. Stops early when a round moves nothing. Returns the refined ``[n]`` images."""
-    ok = jnp.asarray(matched)
+    ok = to_device(matched)
     W = anchor_weights(lm.D, ok, scale)
     img = np.asarray(images, dtype=np.int64)
     for _ in range(rounds):
@@ -454,11 +462,11 @@ def zoomout_inputs(spec_src, spec_tgt, mesh_tgt, *, n_neighbors: int, n_subsampl
     rng = np.random.default_rng(seed)
     sub = np.arange(nv) if n_subsample >= nv else np.sort(rng.choice(nv, n_subsample, replace=False))
     return ZoomOutInputs(
-        phi_src=jnp.asarray(pad(spec_src.evecs, (Vs, spec_src.evecs.shape[1]), dtype)),
-        mass_src=jnp.asarray(pad(spec_src.mass, (Vs,), dtype)),
-        phi_tgt=jnp.asarray(pad(spec_tgt.evecs, (Vt, spec_tgt.evecs.shape[1]), dtype)),
-        neighbors=jnp.asarray(pad(nb, (Vt, nb.shape[1]))),
-        subsample=jnp.asarray(pad(sub, (min(n_subsample, Vs),), fill=int(sub[0]))))
+        phi_src=to_device(pad(spec_src.evecs, (Vs, spec_src.evecs.shape[1]), dtype)),
+        mass_src=to_device(pad(spec_src.mass, (Vs,), dtype)),
+        phi_tgt=to_device(pad(spec_tgt.evecs, (Vt, spec_tgt.evecs.shape[1]), dtype)),
+        neighbors=to_device(pad(nb, (Vt, nb.shape[1]))),
+        subsample=to_device(pad(sub, (min(n_subsample, Vs),), fill=int(sub[0]))))
 
 
 def trilaterated_map(lm: Landmarks, tgt_rows: jax.Array, matched: np.ndarray, *, k: int, n_cand: int,
@@ -470,7 +478,7 @@ def trilaterated_map(lm: Landmarks, tgt_rows: jax.Array, matched: np.ndarray, *,
       lm: the landmarks; tgt_rows: ``[P, Vt_padded]`` target rows from their images (`Landmarks.target_rows`);
       matched: ``[P]`` which landmarks have an image; k, n_cand, eps: as `trilaterate`.
     """
-    return trilaterate(lm.rows_padded, tgt_rows, jnp.asarray(matched), lm.D, k=k, n_cand=n_cand, eps=eps)[0]
+    return trilaterate(lm.rows_padded, tgt_rows, to_device(matched), lm.D, k=k, n_cand=n_cand, eps=eps)[0]
 
 
 def zoomout_map(img0: jax.Array, zo: ZoomOutInputs, schedule: tuple[int, int, int],
@@ -528,11 +536,11 @@ def snap_exact(geo_tgt, dense: np.ndarray, lm: Landmarks, *, k: int, n_cand: int
         if agree[pairs].mean() < 0.25:
             return dense, False
         R = lm.target_rows(geo_tgt, img)
-        best, votes, now = (np.asarray(x) for x in exact_votes(R, lm.D, jnp.asarray(lm.mask), tol))
+        best, votes, now = (np.asarray(x) for x in exact_votes(R, lm.D, to_device(lm.mask), tol))
         move = (votes[:n] >= 0.5 * (m.sum() - 1)) & (votes[:n] > now[:n])
         if not move.any():
             break
         img = np.where(move, best[:n].astype(np.int64), img)
-    out = exact_dense(lm.rows_padded, lm.target_rows(geo_tgt, img), jnp.asarray(lm.mask), lm.D,
-                      jnp.asarray(pad(dense, (lm.rows_padded.shape[1],)), jnp.int32), k=k, n_cand=n_cand, tol=tol)
+    out = exact_dense(lm.rows_padded, lm.target_rows(geo_tgt, img), to_device(lm.mask), lm.D,
+                      to_device(pad(dense, (lm.rows_padded.shape[1],)), np.int32), k=k, n_cand=n_cand, tol=tol)
     return np.asarray(out, dtype=np.int64)[: len(dense)], True
