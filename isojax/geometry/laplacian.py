@@ -9,6 +9,7 @@ spectral half of the dense stage (`isojax.dense.zoomout_local`) and evidence in 
 
 from __future__ import annotations
 
+import os
 import weakref
 from typing import NamedTuple
 
@@ -63,16 +64,30 @@ def stiffness_and_mass(mesh) -> tuple[sp.csr_matrix, np.ndarray]:
 _SPECTRA: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Mesh -> {k: Spectrum, "mean_curvature": H}
 
 
-def single_threaded_blas():
-    """A context in which BLAS runs on one thread (threadpoolctl), restored on exit.
+def arpack_blas():
+    """A context in which BLAS runs on at most two threads, and on one where this process may use one core only
+    (threadpoolctl; restored on exit).
 
-    ARPACK's Lanczos steps are BLAS calls on thin ``[nv, ~2k]`` blocks, too small to gain from threads; with other work
-    on the cores (the other shape's stages, a second process, a busy machine) OpenBLAS's spinning threads made one 5K
-    spectrum take 1-7 s instead of 0.3 s (measured on the 2-core development machine).
+    ARPACK's Lanczos steps are BLAS-2 calls on thin ``[nv, ncv]`` blocks. On the 2-core development machine two threads
+    solved a 5K spectrum in 0.22 s against 0.33 s and a 16K one in 0.70 s against 1.07 s (the same eigenpairs: the
+    same dense maps on 6 FAUST pairs); with another process busy on the second core they took 0.95 s against 0.65 s
+    (a 5K pair's two spectra), and OpenBLAS's default, every core, had made one 5K spectrum take 1-7 s beside other
+    work. More than two threads were not measured. A process pinned to one core (`isojax.match_many`'s workers) gets
+    one, so its spectra are those of the serial run pinned to one core.
     """
     from threadpoolctl import threadpool_limits
 
-    return threadpool_limits(limits=1, user_api="blas")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return threadpool_limits(limits=max(1, min(2, cores)), user_api="blas")
+
+
+def arpack_ncv(k: int, n_vertices: int) -> int:
+    """ARPACK's Lanczos basis size for ``k`` eigenpairs: 1.5 k (at least 20, at most the vertex count). ARPACK's
+    default, 2 k + 1, spent more time orthogonalising than it saved in restarts: 80 eigenpairs of a 5K mesh in 0.20 s
+    against 0.22 s, of a 16K one in 0.60 s against 0.70 s (two BLAS threads; one: 0.27-0.30 s against 0.31-0.35 s and
+    0.91 s against 1.07 s), the same dense maps on 6 FAUST pairs and a jump pair; 96 was slower than the default on
+    the 5K mesh, 104-136 within a few percent of 120."""
+    return int(min(n_vertices, max(3 * k // 2, 20)))
 
 
 def _memo(mesh) -> dict:
@@ -98,9 +113,9 @@ def spectrum(mesh, k: int = 80) -> Spectrum:
     v0 = np.random.default_rng(0).standard_normal(mesh.n_vertices)
     sigma = -1e-3
     try:
-        with single_threaded_blas():
+        with arpack_blas():
             evals, evecs = sla.eigsh(L, k=k, M=sp.diags(mass), sigma=sigma, which="LM", v0=v0,
-                                     OPinv=_shifted_inverse(L, mass, sigma))
+                                     ncv=arpack_ncv(k, mesh.n_vertices), OPinv=_shifted_inverse(L, mass, sigma))
     except (RuntimeError, sla.ArpackError) as e:  # pragma: no cover - a degenerate mesh passes validation rarely
         raise IsojaxError(f"{mesh.name}: the Laplace-Beltrami eigenproblem failed ({' '.join(str(e).split())}); "
                           "repair the mesh (degenerate triangles), or use MatchConfig.paper()") from None
