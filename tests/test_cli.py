@@ -763,9 +763,15 @@ def _handlers_installed(pid: int) -> bool:
 @pytest.mark.parametrize("delay", [0.0, 0.3, 0.8])
 def test_ctrl_c_in_the_first_second(files, tmp_path, delay):
     """SIGINT while isojax imports JAX, loads or compiles: status 130, one line, no traceback, no file."""
-    out_path = tmp_path / "out.json"
+    _interrupt_at(files, tmp_path, delay)
+
+
+def _interrupt_at(files, folder, delay: float) -> None:
+    """An ``isojax match -q`` (no progress lines: a busy machine may make a stage slow enough for one) sent SIGINT
+    ``delay`` s after its handlers are installed: status 130 and one line, or (finished first) a complete output."""
+    out_path = folder / "out.json"
     p = subprocess.Popen([sys.executable, "-m", "isojax", "match", str(files["src.off"]), str(files["tgt.off"]), "-o",
-                          str(out_path), "--radius", RADIUS], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          str(out_path), "--radius", RADIUS, "-q"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, env=ENV)
     t0 = time.monotonic()
     while not _handlers_installed(p.pid) and p.poll() is None and time.monotonic() - t0 < 60:
@@ -776,8 +782,20 @@ def test_ctrl_c_in_the_first_second(files, tmp_path, delay):
     if p.returncode == 0:  # the run finished before the signal (a fast machine): then it must be complete
         check_result_no_gt(assert_ok(0, out_path))
         return
-    assert p.returncode == 130 and err == "isojax: interrupted by SIGINT before writing anything\n", err
-    assert out == "" and list(tmp_path.iterdir()) == []
+    assert (p.returncode, err) == (130, "isojax: interrupted by SIGINT before writing anything\n"), (delay, err)
+    assert out == "" and list(folder.iterdir()) == []
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/PID/status")
+def test_ctrl_c_while_jax_loads_and_compiles_exits_130(files, tmp_path):
+    """SIGINT at every 0.05 s from 0.5 s to 1.7 s after the handlers: JAX half imported or compiling. The
+    interpreter's shutdown used to crash there after the line (status -11, about one run in six, `isojax.cli.console`
+    now leaves with os._exit)."""
+    for i, delay in enumerate(np.arange(0.5, 1.7, 0.05)):
+        folder = tmp_path / str(i)
+        folder.mkdir()
+        _interrupt_at(files, folder, float(delay))
 
 
 @pytest.mark.parametrize("value", ["cuda", "bogus"])

@@ -4,11 +4,12 @@
     commands   match, demo, evaluate: check the inputs first, run, write the JSON atomically
     summary    what a run prints
     runtime    signals, a closed stdout, progress lines, the JAX backend check
-    main       the entry point (``[project.scripts] isojax = "isojax.cli:main"``)
+    main       the entry point, `main` (status returned) and `console` (``[project.scripts] isojax =
+               "isojax.cli:console"``: exits with it)
 """
 
-from .main import main
+from .main import console, main
 from .parser import build_parser
 from .summary import format_summary
 
-__all__ = ["main", "build_parser", "format_summary"]
+__all__ = ["main", "console", "build_parser", "format_summary"]

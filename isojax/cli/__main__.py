@@ -1,7 +1,5 @@
 """``python -m isojax.cli``: the same as ``isojax``."""
 
-import sys
+from .main import console
 
-from .main import main
-
-sys.exit(main())
+console()

@@ -27,7 +27,7 @@ from .runtime import (
     one_line,
 )
 
-__all__ = ["main"]
+__all__ = ["main", "console"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -50,6 +50,25 @@ def main(argv: list[str] | None = None) -> int:
                 if isinstance(stream, QuietPipe):
                     stream.flush()
             sys.stdout, sys.stderr = out, err
+
+
+def console() -> None:
+    """The ``isojax`` program (``[project.scripts]``, ``python -m isojax``): `main`, then exit with its status.
+
+    A run stopped by a signal leaves at once with ``os._exit`` once stdout and stderr are flushed (its temporaries are
+    removed and its one line printed by then): a Ctrl-C that came while JAX was being imported or was compiling left
+    its extension modules in a state in which the interpreter's shutdown crashed (SIGSEGV after the line, about one
+    SIGINT in six between 0.95 s and 1.6 s into a FAUST 5K match here), so the status was -11, not 130.
+    """
+    status = main()
+    if status >= 128:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed pipe: nothing more can reach it
+                pass
+        os._exit(status)
+    sys.exit(status)
 
 
 def _interrupted(signals: Signals, signum: int | None, commits: int) -> int:
