@@ -57,8 +57,8 @@ def console() -> None:
 
     A run stopped by a signal leaves at once with ``os._exit`` once stdout and stderr are flushed (its temporaries are
     removed and its one line printed by then): a Ctrl-C that came while JAX was being imported or was compiling left
-    its extension modules in a state in which the interpreter's shutdown crashed (SIGSEGV after the line, about one
-    SIGINT in six between 0.95 s and 1.6 s into a FAUST 5K match here), so the status was -11, not 130.
+    its extension modules in a state in which the interpreter's shutdown crashed (SIGSEGV after the line: 10 of 64
+    SIGINTs swept over 0-1.6 s into a FAUST 5K match here, all from 0.95 s on), so the status was -11, not 130.
     """
     status = main()
     if status >= 128:
