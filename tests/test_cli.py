@@ -718,6 +718,18 @@ scenario("sigterm_swallowed", signal.SIGTERM, "sampling", swallow=True)
 scenario("sigint_swallowed", signal.SIGINT, "base_geodesics", swallow=True)
 scenario("sigterm_during_write", signal.SIGTERM, None, during_write=True)
 scenario("sighup_ignored", signal.SIGHUP, "sampling", ignore=True)
+
+# A signal while JAX loads (where main defers signals, Signals.deferred): the block runs to its end, then the run stops.
+cli_main = sys.modules["isojax.cli.main"]  # (isojax.cli.main the attribute is the function)
+real_check, finished = cli_main.check_jax_platform, []
+def check_jax_platform():
+    os.kill(os.getpid(), signal.SIGINT)
+    time.sleep(0.05)  # a handler that raised would raise here
+    finished.append(1)
+cli_main.check_jax_platform = check_jax_platform
+scenario("sigint_while_jax_loads", signal.SIGINT, None)
+cli_main.check_jax_platform = real_check
+results["sigint_while_jax_loads"]["block_finished"] = bool(finished)
 print(json.dumps(results))
 """
 
@@ -742,6 +754,12 @@ def test_a_signal_stops_the_run_in_one_line_leaving_no_file(signalled, scenario,
     assert r["code"] == status, r
     assert r["err"] == f"isojax: interrupted by {name} before writing anything\n", r
     assert r["files"] == [], r  # no output, no temporary file
+
+
+def test_a_signal_while_jax_loads_waits_for_the_import_then_stops_the_run(signalled):
+    r = signalled["sigint_while_jax_loads"]  # a KeyboardInterrupt inside jaxlib's extension init aborted the process
+    assert r["block_finished"] and r["code"] == 130 and r["files"] == [], r
+    assert r["err"] == "isojax: interrupted by SIGINT before writing anything\n", r
 
 
 def test_a_signal_ignored_from_the_start_stays_ignored(signalled):

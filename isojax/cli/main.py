@@ -101,7 +101,10 @@ def _main(argv, signals: Signals, commits: int) -> int:
         progress.enabled = args.command == "match" and not args.quiet
         protected = _files.protect(commands.inputs(args))
         with warnings.catch_warnings(record=True) as caught, stage_listener(on_stage), protected:
-            check_jax_platform()
+            with signals.deferred():  # JAX's C++ extensions load here, where a Ctrl-C must wait (Signals.deferred)
+                import jax  # noqa: F401
+
+                check_jax_platform()
             status = getattr(commands, args.run)(args)
             signals.check()  # a signal that library code swallowed still counts
     except UsageError as e:

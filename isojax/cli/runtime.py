@@ -4,6 +4,7 @@ progress lines for slow stages, and the check that JAX can start the backend a u
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import signal
@@ -82,6 +83,19 @@ class Signals:
         """Raise `Interrupted` if a signal has arrived (and was perhaps swallowed)."""
         if self.received is not None and self._raising:
             raise Interrupted(self.received)
+
+    @contextlib.contextmanager
+    def deferred(self):
+        """A block in which signals are only noted, then raised (`check`) once it ends: for code that Python cannot
+        interrupt safely. A KeyboardInterrupt raised while jaxlib's nanobind extensions initialise aborts the process
+        (SIGABRT, ``terminate called after throwing an instance of 'nanobind::python_error'``) or crashes it (SIGSEGV)
+        before isojax can print its line: 2 of 60 SIGINTs swept over 0.1-0.7 s into a FAUST 5K match did."""
+        raising, self._raising = self._raising, False
+        try:
+            yield
+        finally:
+            self._raising = raising
+        self.check()
 
     def hold(self) -> None:
         """From now on signals are only noted (while cleaning up and reporting)."""
