@@ -807,10 +807,11 @@ def _interrupt_at(files, folder, delay: float) -> None:
 @pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/PID/status")
 def test_ctrl_c_while_jax_loads_and_compiles_exits_130(files, tmp_path):
-    """SIGINT at every 0.05 s from 0.5 s to 1.7 s after the handlers: JAX half imported or compiling. The
-    interpreter's shutdown used to crash there after the line (status -11; `isojax.cli.console` now leaves with
-    os._exit)."""
-    for i, delay in enumerate(np.arange(0.5, 1.7, 0.05)):
+    """SIGINT at every 0.05 s from 0.1 s to 1.7 s after the handlers: JAX being imported, half imported or compiling.
+    A signal inside jaxlib's extension init used to abort the process before the line (now deferred,
+    `isojax.cli.runtime.Signals.deferred`), and the interpreter's shutdown used to crash after it (status -11;
+    `isojax.cli.console` now leaves with os._exit)."""
+    for i, delay in enumerate(np.arange(0.1, 1.7, 0.05)):
         folder = tmp_path / str(i)
         folder.mkdir()
         _interrupt_at(files, folder, float(delay))
