@@ -101,6 +101,10 @@ def _main(argv, signals: Signals, commits: int) -> int:
         progress.enabled = args.command == "match" and not args.quiet
         protected = _files.protect(commands.inputs(args))
         with warnings.catch_warnings(record=True) as caught, stage_listener(on_stage), protected:
+            if args.command in ("match", "demo"):  # its start (NumPy, SciPy) overlaps JAX's import
+                from ..geometry import helper
+
+                helper.start()
             with signals.deferred():  # JAX's C++ extensions load here, where a Ctrl-C must wait (Signals.deferred)
                 import jax  # noqa: F401
 

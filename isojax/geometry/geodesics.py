@@ -15,7 +15,7 @@ import numpy as np
 from scipy.sparse import csgraph
 
 from ..errors import ConfigError
-from . import _dijkstra_worker
+from . import _dijkstra_worker, helper
 from .mesh import Mesh, edge_graph, load_mesh
 
 __all__ = ["MeshGeodesics", "geodesic_distances"]
@@ -34,7 +34,9 @@ class MeshGeodesics:
     between this process and N worker processes (a `concurrent.futures.ProcessPoolExecutor` started on first need,
     the graph shipped to each once by its initializer). It pays from a few hundred rows on; the rows are identical
     either way. Workers are started with the "spawn" method, so a script that uses them must guard its entry point with
-    ``if __name__ == "__main__":``. `close` (or a ``with`` block) stops them; so does garbage collection.
+    ``if __name__ == "__main__":``. `close` (or a ``with`` block) stops them; so does garbage collection. Without
+    workers of its own, a batch of 8 rows or more (and at least 200K entries) is split with the session's helper process
+    (`isojax.geometry.helper`, no guard needed) when that is free.
 
     Args:
       mesh: a validated `Mesh` (or anything `load_mesh` accepts).
@@ -98,8 +100,19 @@ class MeshGeodesics:
 
     def _dijkstra(self, sources: np.ndarray) -> np.ndarray:
         parts = min(1 + self.workers, len(sources) // 4 or 1)
-        if parts == 1 or len(sources) * self.n_vertices < _MIN_PARALLEL_ENTRIES:
+        if len(sources) * self.n_vertices < _MIN_PARALLEL_ENTRIES or len(sources) < 8:
             return csgraph.dijkstra(self.graph, directed=True, indices=sources)
+        if parts == 1:  # no workers of its own: the session's helper process takes half when it is free
+            h = helper.get()
+            if h is None or not h.idle:
+                return csgraph.dijkstra(self.graph, directed=True, indices=sources)
+            cut = len(sources) // 2
+            tail = h.dijkstra(self.graph, sources[cut:])
+            head = csgraph.dijkstra(self.graph, directed=True, indices=sources[:cut])
+            try:
+                return np.concatenate([head, tail.result()])
+            except helper.HelperError:
+                return np.concatenate([head, csgraph.dijkstra(self.graph, directed=True, indices=sources[cut:])])
         chunks = np.array_split(sources, parts)
         try:
             futures = [self._executor().submit(_dijkstra_worker.rows, c) for c in chunks[1:]]

@@ -9,7 +9,6 @@ spectral half of the dense stage (`isojax.dense.zoomout_local`) and evidence in 
 
 from __future__ import annotations
 
-import os
 import weakref
 from typing import NamedTuple
 
@@ -19,8 +18,8 @@ import scipy.sparse.linalg as sla
 
 from ..errors import IsojaxError
 
-__all__ = ["Spectrum", "cotangent_laplacian", "stiffness_and_mass", "spectrum", "known_spectrum", "remember_spectrum",
-           "wks_energies", "wks", "mean_curvature"]
+__all__ = ["Spectrum", "cotangent_laplacian", "stiffness_and_mass", "spectrum", "spectrum_problem", "solve_spectrum",
+           "known_spectrum", "remember_spectrum", "wks_energies", "wks", "mean_curvature"]
 
 
 class Spectrum(NamedTuple):
@@ -65,20 +64,19 @@ _SPECTRA: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Mesh -> {k:
 
 
 def arpack_blas():
-    """A context in which BLAS runs on at most two threads, and on one where this process may use one core only
-    (threadpoolctl; restored on exit).
+    """A context in which BLAS runs on one thread (threadpoolctl; restored on exit).
 
-    ARPACK's Lanczos steps are BLAS-2 calls on thin ``[nv, ncv]`` blocks. On the 2-core development machine two threads
-    solved a 5K spectrum in 0.22 s against 0.33 s and a 16K one in 0.70 s against 1.07 s (the same eigenpairs: the
-    same dense maps on 6 FAUST pairs); with another process busy on the second core they took 0.95 s against 0.65 s
-    (a 5K pair's two spectra), and OpenBLAS's default, every core, had made one 5K spectrum take 1-7 s beside other
-    work. More than two threads were not measured. A process pinned to one core (`isojax.match_many`'s workers) gets
-    one, so its spectra are those of the serial run pinned to one core.
+    ARPACK's Lanczos steps are BLAS-2 calls on thin ``[nv, ncv]`` blocks. Two threads solved a 5K spectrum in 0.29 s
+    against 0.35 s and a 16K one in 0.82-0.88 s against 1.14-1.23 s on the 2-core development machine, but not to the
+    same bits (eigenvectors 1e-12 apart), and with another process busy on the second core they were slower (0.95 s
+    against 0.65 s for a 5K pair's two spectra). One thread everywhere gives every process the same spectrum of a
+    mesh: this one, `isojax.geometry.helper`'s second process (which solves a pair's spectra while this one finds its
+    hypotheses), `isojax.match_many`'s pinned workers. OpenBLAS's default, every core, had made one 5K spectrum take
+    1-7 s beside other work.
     """
     from threadpoolctl import threadpool_limits
 
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return threadpool_limits(limits=max(1, min(2, cores)), user_api="blas")
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def arpack_ncv(k: int, n_vertices: int) -> int:
@@ -102,27 +100,38 @@ def spectrum(mesh, k: int = 80) -> Spectrum:
     """The ``k`` smallest Laplace-Beltrami eigenpairs of ``mesh`` (an isojax `Mesh`) scaled to unit area, computed
     once per mesh and ``k`` (a shape in many pairs is solved once)."""
     memo = _memo(mesh)
-    if k in memo:
-        return memo[k]
-    requested, k = k, int(min(k, mesh.n_vertices - 2))
+    if k not in memo:
+        memo[k] = solve_spectrum(*spectrum_problem(mesh, k), name=mesh.name)
+    return memo[k]
+
+
+def spectrum_problem(mesh, k: int = 80) -> tuple[sp.csr_matrix, np.ndarray, int]:
+    """``(L, mass, k)``: the eigenproblem `spectrum` solves for ``mesh``: its stiffness matrix, its lumped areas
+    scaled to unit area, and ``k`` capped below the vertex count (what `solve_spectrum` needs; NumPy/SciPy only, so it
+    can be solved in another process)."""
     s = 1.0 / np.sqrt(mesh.area)
     L, mass = stiffness_and_mass(mesh)
-    mass = mass * s * s  # the stiffness matrix is scale free in 2D (cotangent weights)
+    return L, mass * s * s, int(min(k, mesh.n_vertices - 2))  # the stiffness matrix is scale free in 2D (cotangents)
+
+
+def solve_spectrum(L: sp.spmatrix, mass: np.ndarray, k: int, *, name: str = "<mesh>") -> Spectrum:
+    """The ``k`` smallest eigenpairs of ``L x = lambda M x`` (M = diag(mass)) by ARPACK in shift-invert mode at a
+    small negative shift, from a seeded start vector, on one BLAS thread (`arpack_blas`): the same bits in every
+    process. Raises `IsojaxError` naming ``name`` if ARPACK fails."""
+    n = L.shape[0]
     # A seeded start vector: ARPACK's own continues one random stream through a process, so the eigenvectors (to
     # rounding) and the iteration count would depend on how many spectra the process solved before.
-    v0 = np.random.default_rng(0).standard_normal(mesh.n_vertices)
+    v0 = np.random.default_rng(0).standard_normal(n)
     sigma = -1e-3
     try:
         with arpack_blas():
             evals, evecs = sla.eigsh(L, k=k, M=sp.diags(mass), sigma=sigma, which="LM", v0=v0,
-                                     ncv=arpack_ncv(k, mesh.n_vertices), OPinv=_shifted_inverse(L, mass, sigma))
+                                     ncv=arpack_ncv(k, n), OPinv=_shifted_inverse(L, mass, sigma))
     except (RuntimeError, sla.ArpackError) as e:  # pragma: no cover - a degenerate mesh passes validation rarely
-        raise IsojaxError(f"{mesh.name}: the Laplace-Beltrami eigenproblem failed ({' '.join(str(e).split())}); "
+        raise IsojaxError(f"{name}: the Laplace-Beltrami eigenproblem failed ({' '.join(str(e).split())}); "
                           "repair the mesh (degenerate triangles), or use MatchConfig.paper()") from None
     order = np.argsort(evals)
-    out = Spectrum(np.maximum(evals[order], 0.0), evecs[:, order], mass)
-    memo[requested] = out
-    return out
+    return Spectrum(np.maximum(evals[order], 0.0), evecs[:, order], mass)
 
 
 def _shifted_inverse(L: sp.spmatrix, mass: np.ndarray, sigma: float) -> sla.LinearOperator | None:

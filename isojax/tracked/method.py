@@ -26,7 +26,7 @@ import numpy as np
 
 from .._timing import no_timer
 from ..config import MatchConfig
-from ..geometry.laplacian import spectrum
+from ..geometry.helper import spectra_later
 from ..geometry.orientation import neighbor_triples, orientation_agreement, tangent_directions
 from ..result import MatchResult, TrackedDetails
 from ..stages.batch import pad_pair
@@ -62,6 +62,8 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
     """The tracked method on two shapes with sampled coarse `Bases` (no timings set; ``timer`` times the stages)."""
     opts, seeds = config.tracked, config.seeds
     dtype = np.dtype(jnp.zeros(()).dtype)  # JAX's default float
+    # the spectra are solved in the helper process (where there is one) while this one finds the hypotheses
+    spectra = spectra_later([geo_src.mesh, geo_tgt.mesh], opts.n_eigenpairs)
     with timer("base_geodesics"):
         coarse = make_level(geo_src, geo_tgt, b_src, b_tgt)
     r = coarse.radius
@@ -73,8 +75,6 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         orient = orientation_of(geo_src, geo_tgt, fine, fine_hyp, config)
         survivors = prune(fine, fine_hyp, orient, keep=opts.survivors, min_orientation=opts.min_orientation,
                           same_factor=opts.same_factor)
-    with timer("spectra"):
-        spec_src, spec_tgt = spectrum(geo_src.mesh, opts.n_eigenpairs), spectrum(geo_tgt.mesh, opts.n_eigenpairs)
     lm = fine_landmarks(geo_src, geo_tgt, fine)
     matched = {int(h): np.pad(fine_hyp.perm[h] >= 0, (0, lm.size - lm.n)) for h in survivors}
     n_src, n_tgt = geo_src.n_vertices, geo_tgt.n_vertices  # counts of target vertices scale with n_tgt / n_src
@@ -83,6 +83,8 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         images = {h: refine_images(geo_tgt, lm, fine.b_tgt.base_idx[np.maximum(fine_hyp.perm[h], 0)], matched[h],
                                    rounds=opts.refine_rounds, scale=opts.refine_scale * r, n_cand=n_refine)
                   for h in matched}
+    with timer("spectra"):  # what is left of solving them (all of it without a helper)
+        spec_src, spec_tgt = spectra()
     # early: a first choice on the trilaterated maps picks the contenders ZoomOut finishes
     nv, early = geo_src.n_vertices, opts.zoomout_top < len(survivors) or (
         opts.zoomout_gap is not None and len(survivors) > 1)

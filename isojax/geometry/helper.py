@@ -1,0 +1,242 @@
+"""A second process for a match's NumPy/SciPy work, so that two cores work on one pair.
+
+scipy's Dijkstra and ARPACK hold the GIL, so threads cannot overlap them with each other or with JAX; a process can.
+Where this process may use two cores or more, the first call of `get` starts one helper process for the whole session
+(``python -m isojax.geometry._helper_main``, which imports NumPy and SciPy only, never JAX). It solves the pair's
+Laplace-Beltrami spectra while this process finds the hypotheses (`spectra_later`), and takes half of a large batch of
+Dijkstra rows when it has nothing else to do (`isojax.geometry.geodesics.MeshGeodesics`). What it returns is what this
+process would have computed, bit for bit (the same SciPy calls; spectra on one BLAS thread in every process), so a
+match does not depend on whether a helper ran: where it cannot start or dies, this process does the work itself.
+
+The helper is a plain subprocess (not `multiprocessing`), so a user's script needs no ``if __name__ == "__main__":``
+guard; it runs in its own session (a Ctrl-C in the terminal reaches this process only), ignores SIGINT, and leaves
+when this process closes the pipe to it or exits. ``ISOJAX_HELPER=0`` turns it off; so does a process confined to one
+core (`isojax.match_many`'s pinned workers).
+"""
+
+from __future__ import annotations
+
+import atexit
+import collections
+import concurrent.futures
+import os
+import subprocess
+import sys
+import threading
+import weakref
+from multiprocessing.connection import Connection
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Helper", "HelperError", "enabled", "get", "start", "shutdown", "spectra_later", "GRAPHS"]
+
+ENV = "ISOJAX_HELPER"
+
+#: Edge graphs the helper keeps (the least recently used is dropped; this process mirrors its choice).
+GRAPHS = 8
+
+
+class HelperError(RuntimeError):
+    """The helper process is gone (or never started): the caller computes the result itself."""
+
+
+def enabled() -> bool:
+    """Whether this process may use a helper: ``ISOJAX_HELPER`` is not 0 and the process may run on two cores."""
+    if os.environ.get(ENV, "").strip().lower() in ("0", "off", "false", "no"):
+        return False
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cores >= 2
+
+
+class Helper:
+    """One helper process and the pipes to it; `submit` returns a `concurrent.futures.Future` per task. A reader thread
+    resolves the futures in the order the helper answers (the order they were sent)."""
+
+    def __init__(self):
+        to_child, from_parent = os.pipe()[::-1]  # (write end, read end)
+        from_child, to_parent = os.pipe()
+        root = str(Path(__file__).resolve().parents[2])  # where this isojax is imported from
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1",
+                   PYTHONPATH=os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])]))
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "isojax.geometry._helper_main", str(from_parent), str(to_parent)],
+                pass_fds=(from_parent, to_parent), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL, start_new_session=True, env=env)
+        finally:
+            os.close(from_parent)
+            os.close(to_parent)
+        self._out = Connection(to_child, readable=False)
+        self._in = Connection(from_child, writable=False)
+        self._lock = threading.RLock()  # a graph's token and its message are sent under one hold
+        self._pending: collections.deque[concurrent.futures.Future] = collections.deque()
+        self._graphs: collections.OrderedDict[int, None] = collections.OrderedDict()  # what the helper holds
+        self._tokens: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # graph -> token
+        self._next_token = 0
+        self.alive = True
+        threading.Thread(target=self._read, name="isojax-helper-reader", daemon=True).start()
+
+    @property
+    def idle(self) -> bool:
+        """Alive, with no task queued or running."""
+        return self.alive and not self._pending
+
+    def submit(self, task: str, *args) -> concurrent.futures.Future:
+        """Send ``task(*args)`` (a name in ``_helper_main.TASKS``); a dead helper gives a future that raises
+        `HelperError`."""
+        fut: concurrent.futures.Future = concurrent.futures.Future()
+        with self._lock:
+            if not self.alive:
+                fut.set_exception(HelperError("the helper process is not running"))
+                return fut
+            self._pending.append(fut)
+            try:
+                self._out.send((task, args))
+            except (OSError, ValueError) as e:  # a broken pipe: the helper died
+                self._fail(e)
+        return fut
+
+    def spectrum(self, L, mass: np.ndarray, k: int, name: str) -> concurrent.futures.Future:
+        """`isojax.geometry.laplacian.solve_spectrum` in the helper: a future of ``(evals, evecs)``."""
+        L = L.tocsr()
+        return self.submit("spectrum", L.data, L.indices, L.indptr, L.shape, mass, k, name)
+
+    def dijkstra(self, graph, sources: np.ndarray) -> concurrent.futures.Future:
+        """Dijkstra rows from ``sources`` on a csr edge ``graph``: a future of ``[s, nv]`` float64. The graph crosses
+        the pipe once; the helper keeps the `GRAPHS` most recently used."""
+        with self._lock:
+            try:
+                token = self._tokens.get(graph)
+            except TypeError:
+                token = None
+            if token is None:
+                token, self._next_token = self._next_token, self._next_token + 1
+                try:
+                    self._tokens[graph] = token
+                except TypeError:
+                    pass
+            if token in self._graphs:
+                self._graphs.move_to_end(token)
+                arrays = None
+            else:  # the helper adds it and drops its least recently used beyond GRAPHS, as here
+                self._graphs[token] = None
+                while len(self._graphs) > GRAPHS:
+                    self._graphs.popitem(last=False)
+                arrays = (graph.indptr, graph.indices, graph.data, graph.shape[0])
+            return self.submit("dijkstra", token, arrays, np.asarray(sources, dtype=np.int64))
+
+    def _read(self) -> None:
+        while True:
+            try:
+                ok, value = self._in.recv()
+            except (EOFError, OSError) as e:
+                with self._lock:
+                    self._fail(e)
+                return
+            with self._lock:
+                fut = self._pending.popleft() if self._pending else None
+            if fut is None:
+                continue
+            if ok:
+                fut.set_result(value)
+            else:
+                fut.set_exception(HelperError(f"the helper failed: {value}"))
+
+    def _fail(self, why) -> None:  # with the lock held
+        self.alive = False
+        while self._pending:
+            fut = self._pending.popleft()
+            if not fut.done():
+                fut.set_exception(HelperError(f"the helper process stopped ({why!r})"))
+
+    def close(self) -> None:
+        """Stop the helper (a task it is running is abandoned; its future raises `HelperError`)."""
+        with self._lock:
+            was = self.alive
+            self.alive = False
+        for c in (self._out, self._in):
+            try:
+                c.close()
+            except OSError:
+                pass
+        if was or self.proc.poll() is None:
+            try:
+                self.proc.kill()
+                self.proc.wait(timeout=2.0)
+            except (OSError, subprocess.TimeoutExpired):  # pragma: no cover - already gone, or unkillable
+                pass
+
+
+_HELPER: Helper | None = None
+_FAILED = False
+_START_LOCK = threading.Lock()
+
+
+def start() -> None:
+    """Start this process's helper now if it may have one (the CLI calls it before importing JAX, so the helper's
+    own start overlaps JAX's). Never raises."""
+    get()
+
+
+def get() -> Helper | None:
+    """This process's helper, started on first call; None where `enabled` says no or the helper cannot run."""
+    global _HELPER, _FAILED
+    h = _HELPER
+    if h is not None and h.alive:
+        return h
+    if _FAILED or not enabled():
+        return None
+    with _START_LOCK:
+        if _HELPER is not None and _HELPER.alive:
+            return _HELPER
+        if _HELPER is not None:  # it died: this process works alone from now on
+            _HELPER.close()
+            _HELPER, _FAILED = None, True
+            return None
+        try:
+            _HELPER = Helper()
+        except OSError:
+            _FAILED = True
+            return None
+        return _HELPER
+
+
+def shutdown() -> None:
+    """Stop this process's helper if one runs (a later `get` starts a new one)."""
+    global _HELPER
+    with _START_LOCK:
+        if _HELPER is not None:
+            _HELPER.close()
+            _HELPER = None
+
+
+atexit.register(shutdown)
+
+
+def spectra_later(meshes, k: int):
+    """Start solving the ``k``-eigenpair spectra of ``meshes`` in the helper; returns a function that gives them
+    (`isojax.geometry.laplacian.spectrum` of each, in order). Spectra this process already has are not sent; without
+    a helper, or if it fails, the function solves them here. Each spectrum is remembered for its mesh."""
+    from .laplacian import Spectrum, known_spectrum, remember_spectrum, spectrum, spectrum_problem
+
+    h = get()
+    futures = {}
+    for m in meshes:
+        if id(m) in futures or known_spectrum(m, k) is not None or h is None:
+            continue
+        L, mass, kk = spectrum_problem(m, k)
+        futures[id(m)] = (h.spectrum(L, mass, kk, m.name), mass)
+
+    def result() -> list[Spectrum]:
+        for m in meshes:
+            if id(m) in futures and known_spectrum(m, k) is None:
+                fut, mass = futures[id(m)]
+                try:
+                    evals, evecs = fut.result()
+                except HelperError:
+                    continue  # solved here below
+                remember_spectrum(m, k, Spectrum(evals, evecs, mass))
+        return [spectrum(m, k) for m in meshes]
+
+    return result
