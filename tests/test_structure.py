@@ -18,7 +18,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "isojax"
 
 #: Layers from the bottom up; a module may import its own layer and those below. The longest matching prefix wins.
 LAYERS = [
-    ("core", ("isojax.errors", "isojax.config", "isojax._files", "isojax._timing", "isojax._kernels", "isojax.result")),
+    ("core", ("isojax.errors", "isojax.config", "isojax._files", "isojax._timing", "isojax._threads", "isojax._kernels",
+              "isojax.result")),
     ("geometry", ("isojax.geometry",)),
     ("stages", ("isojax.stages",)),
     ("soft", ("isojax.soft",)),

@@ -20,6 +20,7 @@ import atexit
 import collections
 import concurrent.futures
 import os
+import queue
 import subprocess
 import sys
 import threading
@@ -74,8 +75,10 @@ class Helper:
         self._graphs: collections.OrderedDict[int, None] = collections.OrderedDict()  # what the helper holds
         self._tokens: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # graph -> token
         self._next_token = 0
+        self._outbox: queue.SimpleQueue = queue.SimpleQueue()  # sent by a thread: a caller never waits on the pipe
         self.alive = True
         threading.Thread(target=self._read, name="isojax-helper-reader", daemon=True).start()
+        threading.Thread(target=self._write, name="isojax-helper-writer", daemon=True).start()
 
     @property
     def idle(self) -> bool:
@@ -91,10 +94,7 @@ class Helper:
                 fut.set_exception(HelperError("the helper process is not running"))
                 return fut
             self._pending.append(fut)
-            try:
-                self._out.send((task, args))
-            except (OSError, ValueError) as e:  # a broken pipe: the helper died
-                self._fail(e)
+            self._outbox.put((task, args))
         return fut
 
     def spectrum(self, L, mass: np.ndarray, k: int, name: str) -> concurrent.futures.Future:
@@ -126,6 +126,18 @@ class Helper:
                 arrays = (graph.indptr, graph.indices, graph.data, graph.shape[0])
             return self.submit("dijkstra", token, arrays, np.asarray(sources, dtype=np.int64))
 
+    def _write(self) -> None:
+        while True:
+            message = self._outbox.get()
+            if message is None:
+                return
+            try:
+                self._out.send(message)
+            except (OSError, ValueError) as e:  # a broken pipe: the helper died (or the pipe was closed)
+                with self._lock:
+                    self._fail(e)
+                return
+
     def _read(self) -> None:
         while True:
             try:
@@ -155,6 +167,7 @@ class Helper:
         with self._lock:
             was = self.alive
             self.alive = False
+        self._outbox.put(None)
         for c in (self._out, self._in):
             try:
                 c.close()
@@ -182,11 +195,11 @@ def start() -> None:
 def get() -> Helper | None:
     """This process's helper, started on first call; None where `enabled` says no or the helper cannot run."""
     global _HELPER, _FAILED
+    if _FAILED or not enabled():
+        return None
     h = _HELPER
     if h is not None and h.alive:
         return h
-    if _FAILED or not enabled():
-        return None
     with _START_LOCK:
         if _HELPER is not None and _HELPER.alive:
             return _HELPER

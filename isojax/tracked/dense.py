@@ -107,10 +107,11 @@ def refine_vertices(rows_T: jax.Array, D_S: jax.Array, W: jax.Array, mask: jax.A
     cur = jnp.argmin(rows_T, axis=1)
     cand = jnp.concatenate([cur[:, None], cand[:, :-1]], axis=1)
     wsum = jnp.maximum(jnp.sum(W, axis=1), 1e-30)
+    by_vertex = rows_T.T  # [V, n]: a candidate's distances to every image are one contiguous row
 
     def one(i):
-        R = rows_T[:, cand[i]]  # [n_j, k]: d_T(candidate, t_j)
-        c = jnp.sum(W[i][:, None] * jnp.abs(R - D_S[i][:, None]), axis=0) / wsum[i]  # [k]
+        R = by_vertex[cand[i]]  # [k, n_j]: d_T(candidate, t_j)
+        c = jnp.sum(W[i][None, :] * jnp.abs(R - D_S[i][None, :]), axis=1) / wsum[i]  # [k]
         b = jnp.argmin(c)  # the first minimum: the current image wins ties
         return cand[i, b], c[b], c[0]
 

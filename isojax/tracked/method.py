@@ -24,6 +24,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from .._threads import each
 from .._timing import no_timer
 from ..config import MatchConfig
 from ..geometry.helper import spectra_later
@@ -80,9 +81,9 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
     n_src, n_tgt = geo_src.n_vertices, geo_tgt.n_vertices  # counts of target vertices scale with n_tgt / n_src
     with timer("vertex_refinement"):  # each survivor's fine matches moved to their best-fitting vertices
         n_refine = opts.target_count(opts.refine_candidates, n_tgt, n_src)
-        images = {h: refine_images(geo_tgt, lm, fine.b_tgt.base_idx[np.maximum(fine_hyp.perm[h], 0)], matched[h],
-                                   rounds=opts.refine_rounds, scale=opts.refine_scale * r, n_cand=n_refine)
-                  for h in matched}
+        images = each(lambda h: refine_images(geo_tgt, lm, fine.b_tgt.base_idx[np.maximum(fine_hyp.perm[h], 0)],
+                                              matched[h], rounds=opts.refine_rounds, scale=opts.refine_scale * r,
+                                              n_cand=n_refine), matched)
     with timer("spectra"):  # what is left of solving them (all of it without a helper)
         spec_src, spec_tgt = spectra()
     # early: a first choice on the trilaterated maps picks the contenders ZoomOut finishes
@@ -94,15 +95,16 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         zo = zoomout_inputs(spec_src, spec_tgt, geo_tgt.mesh,
                             n_neighbors=opts.target_count(opts.zoomout_neighbors, n_tgt, n_src),
                             n_subsample=opts.zoomout_subsample, seed=seeds.subsample, dtype=dtype)
-        tri = {h: trilaterated_map(lm, lm.target_rows(geo_tgt, images[h]), matched[h], k=opts.trilateration_k,
-                                   n_cand=n_cand, eps=opts.trilateration_eps * r) for h in matched}
+        tri = each(lambda h: trilaterated_map(lm, lm.target_rows(geo_tgt, images[h]), matched[h],
+                                              k=opts.trilateration_k, n_cand=n_cand, eps=opts.trilateration_eps * r),
+                   matched)
         first = {h: (np.asarray(img, np.int64)[:nv], np.asarray(
             map_of(zo.phi_src, zo.mass_src, zo.phi_tgt, img, k=opts.zoomout[1]), np.float64))
             for h, img in tri.items()} if early else {}
 
     def finish(hs) -> None:  # ZoomOut near each image, for the survivors in hs not finished yet
         with timer("zoomout"):
-            maps.update({h: zoomout_map(tri[h], zo, opts.zoomout, nv) for h in hs if h not in maps})
+            maps.update(each(lambda h: zoomout_map(tri[h], zo, opts.zoomout, nv), [h for h in hs if h not in maps]))
 
     def terms_of(of: dict) -> dict:
         with timer("choice"):
