@@ -1,7 +1,7 @@
 """`isojax evaluate` over the eight datasets of ../shared/data, both protocols, with the peers, and one combined table.
 
     python benchmarks/eval_all.py [--out results] [--per-dataset 6] [--peers gw,entropic-gw,zoomout]
-        [--protocols honest paper] [--radius 0.1] [--seed 0]
+        [--protocols honest paper] [--radius 0.1] [--seed 0] [--tracked '{"zoomout": [10, 80, 10]}']
 
 Writes OUT/PROTOCOL/DATASET/{pairs.jsonl,summary.md,princeton.csv,princeton.png} and OUT/PROTOCOL/summary.md (all
 datasets, and all pairs together), then prints the combined tables.
@@ -10,6 +10,7 @@ datasets, and all pairs together), then prints the combined tables.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -33,6 +34,7 @@ def main(argv=None) -> int:
     ap.add_argument("--datasets", nargs="+", default=DATASETS)
     ap.add_argument("--radius", type=float, default=0.1)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--tracked", default="{}", help="TrackedOptions of the default method, as JSON (a variant)")
     args = ap.parse_args(argv)
     if not DATA.is_dir():
         print(f"{DATA} not found: this benchmark needs the shared data set", file=sys.stderr)
@@ -45,7 +47,8 @@ def main(argv=None) -> int:
             out = Path(args.out) / protocol / ds
             t = time.perf_counter()
             # Table 1's protocol reproduces the paper's method; the honest one runs the default method beside it.
-            config = (isojax.MatchConfig.paper if protocol == "paper" else isojax.MatchConfig)(radius=args.radius)
+            config = isojax.MatchConfig.paper(radius=args.radius) if protocol == "paper" else isojax.MatchConfig(
+                radius=args.radius, tracked=json.loads(args.tracked))
             rows += run_evaluation(DATA / ds, out, limit=args.per_dataset, protocol=protocol, config=config,
                                    seed=args.seed, peers=peers)
             print(f"{protocol} {ds}: {time.perf_counter() - t:.0f} s", file=sys.stderr, flush=True)

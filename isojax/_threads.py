@@ -68,3 +68,13 @@ def each(fn, keys) -> dict:
 
 
 _END = object()
+
+
+def _after_fork_in_child() -> None:  # a forked child has the pool's objects but not its threads
+    global _LOCK
+    _POOL.clear()
+    _LOCK = threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork_in_child)

@@ -149,3 +149,28 @@ def _blob(seed: int, subdivisions: int = 3):
     rng = np.random.default_rng(seed)
     V = m.vertices * (1.0 + 0.2 * rng.standard_normal(3))[None, :]
     return trimesh.Trimesh(V, m.faces, process=False)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_a_forked_child_forgets_the_parents_helper_and_pool():
+    code = textwrap.dedent("""
+        import os
+        from isojax import _threads
+        from isojax.geometry import helper
+        helper.enabled = lambda: True
+        h = helper.get()
+        h.submit("ping").result(timeout=60)
+        _threads.each(lambda k: k, range(4))  # the parent's pool has started
+        pid = os.fork()
+        if pid == 0:  # the parent's helper threads are not here: using its objects would wait forever
+            c = helper.get()
+            ok = c is not None and c is not h and c.submit("ping").result(timeout=60)
+            out = _threads.each(lambda k: k + 1, range(4))
+            os._exit(0 if ok and out == {0: 1, 1: 2, 2: 3, 3: 4} else 3)
+        _, status = os.waitpid(pid, 0)
+        print(os.waitstatus_to_exitcode(status), h.submit("ping").result(timeout=60))
+    """)
+    env = dict(os.environ, ISOJAX_THREADS="2")
+    out = subprocess.run([sys.executable, "-W", "ignore", "-c", code], capture_output=True, text=True, timeout=120,
+                         env=env)
+    assert out.stdout.split() == ["0", "True"], out.stderr

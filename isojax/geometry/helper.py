@@ -224,7 +224,23 @@ def shutdown() -> None:
             _HELPER = None
 
 
+def _after_fork_in_child() -> None:
+    """A forked child has the parent's pipes but none of its threads: it forgets the parent's helper (closing its
+    copies of the pipes, so the helper still sees end-of-file when the parent leaves) and may start its own."""
+    global _HELPER, _FAILED, _START_LOCK
+    h, _HELPER, _FAILED, _START_LOCK = _HELPER, None, False, threading.Lock()
+    if h is not None:
+        h.alive = False
+        for c in (h._out, h._in):
+            try:
+                c.close()
+            except OSError:
+                pass
+
+
 atexit.register(shutdown)
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 def spectra_later(meshes, k: int):
