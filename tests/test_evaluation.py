@@ -309,3 +309,12 @@ def test_evaluate_lists_the_repairs_in_the_summary(tmp_path, capsys):
     assert "## Repairs (2)" in summary
     for name in ("p0.off", "p1.off"):
         assert f"poses/{name} | 1 unreferenced vertices (used by no face)" in summary
+
+
+def test_a_tracked_variant_is_evaluated_beside_the_papers_method():
+    from isojax.eval.records import methods
+
+    variant = isojax.MatchConfig(tracked={"zoomout": (10, 80, 10)})
+    m = methods(variant)
+    assert m["isojax"] is variant
+    assert {c.method for name, c in m.items() if name != "isojax"} == {"paper"}

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import MatchConfig
+from ..config import MatchConfig, TrackedOptions
 from ..errors import IsojaxError
 from ..many import match_many
 from ..pipeline import match
@@ -26,7 +26,8 @@ __all__ = ["methods", "evaluate_pair", "evaluate_chunk", "chunks_by_source", "re
 def methods(config: MatchConfig) -> dict:
     """isojax variants evaluated on every pair: with the default (tracked) config, the tracked method and the paper's
     method beside it; and always the paper's Table 1 costs and its orientation-aware sign choice."""
-    paper = config if config.method == "paper" else config.replace(method="paper")
+    # the paper's method beside a tracked config takes its shared options, not its tracked ones (a variant's)
+    paper = config if config.method == "paper" else config.replace(method="paper", tracked=TrackedOptions())
     variants = {"isojax": config} if config.method == "tracked" else {}
     names = ("isojax L2", "isojax L2+kappa", "isojax L2 +orientation") if config.method == "paper" else \
         ("paper L2", "paper L2+kappa", "paper L2 +orientation")
