@@ -174,3 +174,23 @@ def test_a_forked_child_forgets_the_parents_helper_and_pool():
     out = subprocess.run([sys.executable, "-W", "ignore", "-c", code], capture_output=True, text=True, timeout=120,
                          env=env)
     assert out.stdout.split() == ["0", "True"], out.stderr
+
+
+def test_a_helper_that_never_starts_is_given_up(monkeypatch, tmp_path):
+    fake = tmp_path / "not-python"  # what sys.executable is in an application that embeds Python
+    fake.write_text("#!/bin/sh\nsleep 60\n")
+    fake.chmod(0o755)
+    monkeypatch.setattr(sys, "executable", str(fake))
+    monkeypatch.setattr(helper, "READY_SECONDS", 1.0)
+    monkeypatch.setattr(helper, "enabled", lambda: True)
+    monkeypatch.setattr(helper, "_FAILED", False)
+    helper.shutdown()
+    try:
+        h = helper.get()
+        m = load_mesh(_blob(5))
+        got = helper.spectra_later([m], 12)()[0]  # waits 1 s for the helper, then solves here
+        assert np.array_equal(got.evecs, solve_spectrum(*spectrum_problem(m, 12)).evecs)
+        assert not h.alive and h.proc.poll() is not None  # stopped
+        assert helper.get() is None
+    finally:
+        helper.shutdown()

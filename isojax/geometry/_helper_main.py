@@ -53,6 +53,10 @@ def main(argv: list[str]) -> int:
                 return
 
     threading.Thread(target=read, daemon=True).start()
+    try:
+        outbox.send((True, "ready"))  # the parent waits for this before it waits for an answer
+    except (OSError, ValueError):
+        return 0
     while True:
         message = queue.get()
         if message is None:

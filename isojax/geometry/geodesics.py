@@ -110,7 +110,7 @@ class MeshGeodesics:
             tail = h.dijkstra(self.graph, sources[cut:])
             head = csgraph.dijkstra(self.graph, directed=True, indices=sources[:cut])
             try:
-                return np.concatenate([head, tail.result()])
+                return np.concatenate([head, h.result(tail)])
             except helper.HelperError:
                 return np.concatenate([head, csgraph.dijkstra(self.graph, directed=True, indices=sources[cut:])])
         chunks = np.array_split(sources, parts)

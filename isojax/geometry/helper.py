@@ -24,6 +24,7 @@ import queue
 import subprocess
 import sys
 import threading
+import time
 import weakref
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -33,6 +34,9 @@ import numpy as np
 __all__ = ["Helper", "HelperError", "enabled", "get", "start", "shutdown", "spectra_later", "GRAPHS"]
 
 ENV = "ISOJAX_HELPER"
+
+#: Seconds a new helper has to say it runs before this process gives up on it and works alone.
+READY_SECONDS = 30.0
 
 #: Edge graphs the helper keeps (the least recently used is dropped; this process mirrors its choice).
 GRAPHS = 8
@@ -68,6 +72,7 @@ class Helper:
         finally:
             os.close(from_parent)
             os.close(to_parent)
+        self._started = time.monotonic()
         self._out = Connection(to_child, readable=False)
         self._in = Connection(from_child, writable=False)
         self._lock = threading.RLock()  # a graph's token and its message are sent under one hold
@@ -77,6 +82,7 @@ class Helper:
         self._next_token = 0
         self._outbox: queue.SimpleQueue = queue.SimpleQueue()  # sent by a thread: a caller never waits on the pipe
         self.alive = True
+        self.ready = threading.Event()  # the helper said it runs (its first message)
         threading.Thread(target=self._read, name="isojax-helper-reader", daemon=True).start()
         threading.Thread(target=self._write, name="isojax-helper-writer", daemon=True).start()
 
@@ -138,6 +144,15 @@ class Helper:
                     self._fail(e)
                 return
 
+    def result(self, fut: concurrent.futures.Future):
+        """``fut.result()``, or `HelperError` if the helper has not said it runs within `READY_SECONDS` of its start
+        (``sys.executable`` that is no Python interpreter, e.g. an application embedding one: it is stopped)."""
+        if not self.ready.wait(max(READY_SECONDS - (time.monotonic() - self._started), 0.0)):
+            with self._lock:
+                self._fail("it did not start")
+            self.close()
+        return fut.result()
+
     def _read(self) -> None:
         while True:
             try:
@@ -146,6 +161,9 @@ class Helper:
                 with self._lock:
                     self._fail(e)
                 return
+            if not self.ready.is_set():  # the helper's first message says it runs
+                self.ready.set()
+                continue
             with self._lock:
                 fut = self._pending.popleft() if self._pending else None
             if fut is None:
@@ -262,7 +280,7 @@ def spectra_later(meshes, k: int):
             if id(m) in futures and known_spectrum(m, k) is None:
                 fut, mass = futures[id(m)]
                 try:
-                    evals, evecs = fut.result()
+                    evals, evecs = h.result(fut)
                 except HelperError:
                     continue  # solved here below
                 remember_spectrum(m, k, Spectrum(evals, evecs, mass))
