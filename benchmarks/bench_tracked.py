@@ -5,7 +5,8 @@ hypotheses, the dense map), against the paper's method and pyFM's ZoomOut on the
 
 Every pair is first matched once by both methods (every kernel compiled, so "warm" means warm), and the seconds that
 first pass spent compiling are printed; then each pair is timed from its files (fresh geodesics: no Dijkstra row
-reused). Medians per group (12 FAUST 5K pairs, 3 jump 16K pairs), and the default method's median per stage.
+reused). Medians per group (12 FAUST 5K pairs, 3 jump 16K pairs), the default method's median per stage, and the
+peak resident memory of this process and of its helper process (`isojax.geometry.helper`) at the end.
 ``--config``: TrackedOptions for the default method as JSON (to time a variant beside the same paper runs).
 """
 
@@ -79,7 +80,27 @@ def main(argv=None) -> int:
         med = {k: round(float(np.median(v)), 3) for k, v in stages.items() if np.median(v) >= 0.01}
         print(f"|   default method's median stages: {med}; the first pass compiled {compiled:.1f} s | | | | | | |",
               flush=True)
+    print(f"\npeak resident memory (VmHWM after every pair above, the 16K pairs last): this process {_peak_mib()} MiB, "
+          f"its helper process {_peak_mib(_helper_pid())} MiB")
     return 0
+
+
+def _helper_pid() -> int | None:
+    from isojax.geometry import helper
+
+    h = helper._HELPER
+    return None if h is None or not h.alive else h.proc.pid
+
+
+def _peak_mib(pid: int | str | None = "self") -> str:
+    """A process's peak resident set (Linux /proc VmHWM), in MiB; "-" where unknown."""
+    try:
+        for line in open(f"/proc/{pid}/status") if pid is not None else ():
+            if line.startswith("VmHWM:"):
+                return f"{int(line.split()[1]) / 1024:.0f}"
+    except OSError:
+        pass
+    return "-"
 
 
 if __name__ == "__main__":
