@@ -194,3 +194,14 @@ def test_a_helper_that_never_starts_is_given_up(monkeypatch, tmp_path):
         assert helper.get() is None
     finally:
         helper.shutdown()
+
+
+def test_a_graph_crosses_the_pipe_once(fresh_helper):
+    geo = MeshGeodesics(load_mesh(_blob(6, 2)))
+    sent = []
+    real = fresh_helper.submit
+    fresh_helper.submit = lambda task, *args: sent.append(args[1] is not None) or real(task, *args)
+    for s in (np.arange(8), np.arange(8) + 8):
+        got = fresh_helper.dijkstra(geo.graph, s).result(timeout=60)
+        assert np.array_equal(got, csgraph.dijkstra(geo.graph, directed=True, indices=s))
+    assert sent == [True, False]

@@ -78,7 +78,7 @@ class Helper:
         self._lock = threading.RLock()  # a graph's token and its message are sent under one hold
         self._pending: collections.deque[concurrent.futures.Future] = collections.deque()
         self._graphs: collections.OrderedDict[int, None] = collections.OrderedDict()  # what the helper holds
-        self._tokens: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # graph -> token
+        self._tokens: dict[int, tuple] = {}  # id(graph) -> (weak reference to it, its token)
         self._next_token = 0
         self._outbox: queue.SimpleQueue = queue.SimpleQueue()  # sent by a thread: a caller never waits on the pipe
         self.alive = True
@@ -112,15 +112,16 @@ class Helper:
         """Dijkstra rows from ``sources`` on a csr edge ``graph``: a future of ``[s, nv]`` float64. The graph crosses
         the pipe once; the helper keeps the `GRAPHS` most recently used."""
         with self._lock:
-            try:
-                token = self._tokens.get(graph)
-            except TypeError:
-                token = None
-            if token is None:
+            known = self._tokens.get(id(graph))  # (weak reference, token): scipy's sparse matrices are unhashable
+            if known is not None and known[0]() is graph:
+                token = known[1]
+            else:
                 token, self._next_token = self._next_token, self._next_token + 1
+                for key in [key for key, (ref, _) in self._tokens.items() if ref() is None]:
+                    del self._tokens[key]  # graphs collected since (their ids may come back)
                 try:
-                    self._tokens[graph] = token
-                except TypeError:
+                    self._tokens[id(graph)] = (weakref.ref(graph), token)
+                except TypeError:  # not weakly referenceable: sent each time
                     pass
             if token in self._graphs:
                 self._graphs.move_to_end(token)
