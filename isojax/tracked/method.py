@@ -16,7 +16,10 @@ vertex given an image. It goes beyond the paper (whose method stays `MatchConfig
     result               the winner's dense map; its images of the coarse bases
 
 Every knob is in ``config.tracked`` (`isojax.config.TrackedOptions`), every seed in ``config.seeds``. Inputs are two
-`MeshGeodesics`; every Dijkstra row comes from them (scipy, float64, cast once at the JAX boundary).
+`MeshGeodesics`; every Dijkstra row comes from them (scipy, float64, cast once at the JAX boundary). Where the process
+may use two cores, the two spectra are solved in the helper process (`isojax.geometry.helper`) while the hypotheses
+are found, and each survivor's refinement, trilateration and ZoomOut run on two threads (`isojax._threads.each`):
+the same maps, bit for bit, as on one core.
 """
 
 from __future__ import annotations
