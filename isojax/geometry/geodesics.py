@@ -98,33 +98,36 @@ class MeshGeodesics:
         self._block = (key, out)
         return out
 
+    def _here(self, sources: np.ndarray) -> np.ndarray:
+        """Dijkstra rows computed in this process."""
+        return csgraph.dijkstra(self.graph, directed=True, indices=sources)
+
     def _dijkstra(self, sources: np.ndarray) -> np.ndarray:
-        parts = min(1 + self.workers, len(sources) // 4 or 1)
         if len(sources) * self.n_vertices < _MIN_PARALLEL_ENTRIES or len(sources) < 8:
-            return csgraph.dijkstra(self.graph, directed=True, indices=sources)
-        if parts == 1:  # no workers of its own: the session's helper process takes half when it is free
+            return self._here(sources)
+        if self.workers == 0:  # no workers of its own: the session's helper process takes half when it is free
             h = helper.get()
             if h is None or not h.idle:
-                return csgraph.dijkstra(self.graph, directed=True, indices=sources)
+                return self._here(sources)
             cut = len(sources) // 2
             tail = h.dijkstra(self.graph, sources[cut:])
-            head = csgraph.dijkstra(self.graph, directed=True, indices=sources[:cut])
+            head = self._here(sources[:cut])
             try:
                 return np.concatenate([head, h.result(tail)])
             except helper.HelperError:
-                return np.concatenate([head, csgraph.dijkstra(self.graph, directed=True, indices=sources[cut:])])
-        chunks = np.array_split(sources, parts)
+                return np.concatenate([head, self._here(sources[cut:])])
+        chunks = np.array_split(sources, min(1 + self.workers, len(sources) // 4))
         try:
             futures = [self._executor().submit(_dijkstra_worker.rows, c) for c in chunks[1:]]
         except (concurrent.futures.BrokenExecutor, RuntimeError, OSError):
             futures = []
-        out = [csgraph.dijkstra(self.graph, directed=True, indices=chunks[0])]  # this process does a share too
+        out = [self._here(chunks[0])]  # this process does a share too
         for f, chunk in zip(futures, chunks[1:], strict=False):
             try:
                 out.append(f.result())
             except (concurrent.futures.BrokenExecutor, OSError):  # a worker died: its share is computed here
-                out.append(csgraph.dijkstra(self.graph, directed=True, indices=chunk))
-        out += [csgraph.dijkstra(self.graph, directed=True, indices=c) for c in chunks[1 + len(futures):]]
+                out.append(self._here(chunk))
+        out += [self._here(c) for c in chunks[1 + len(futures):]]
         if self._pool is not None and getattr(self._pool, "_broken", False):
             self.close()  # the next batch starts a fresh pool
         return np.concatenate(out)
