@@ -211,6 +211,9 @@ class ChoiceWeights:
     rigidity: float = 1.0
     wks: float = 1.0
     curvature: float = 1.0
+    rigidity_median: float = 0.0
+    wks_median: float = 0.0
+    curvature_median: float = 0.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):

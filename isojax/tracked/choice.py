@@ -1,7 +1,9 @@
 """The tracked method's choice among its surviving hypotheses, made at the dense level without ground truth.
 
     evidence   per survivor's dense map: spectral residual, functional-map commutativity, local rigidity, and the
-               WKS and mean-curvature disagreement of each vertex with its image (lower is better for each)
+               WKS and mean-curvature disagreement of each vertex with its image, each of the last three as a mean
+               and as a median (the typical vertex's: what a few parts that differ between the shapes cannot
+               outweigh); lower is better for each
     choose     each term made relative to the best survivor, weighted (`isojax.config.ChoiceWeights`), summed;
                the lowest wins, the runner-up and the margin are reported
 """
@@ -16,7 +18,7 @@ from ..config import ChoiceWeights, MatchConfig
 from ..geometry.laplacian import mean_curvature, wks, wks_energies
 from .dense import ZoomOutInputs, local_rigidity, spectral_residual, to_device
 
-__all__ = ["evidence", "ChoiceReport", "choose"]
+__all__ = ["evidence", "weighted_median", "ChoiceReport", "choose"]
 
 
 def evidence(geo_src, geo_tgt, spec_src, spec_tgt, landmark_rows: np.ndarray, zo: ZoomOutInputs, dense_maps,
@@ -45,6 +47,8 @@ def evidence(geo_src, geo_tgt, spec_src, spec_tgt, landmark_rows: np.ndarray, zo
     area = spec_src.mass / spec_src.mass.sum()
     out = []
     for d, C in zip(dense_maps, functional_maps, strict=True):
+        rig = local_rigidity(Vs[probe], Vt[d[probe]], nbr_mask)
+        w_dis, H_dis = np.abs(w_s - w_t[d]).mean(axis=1), np.abs(H_s - H_t[d])
         img = np.zeros(zo.phi_src.shape[0], dtype=np.int64)
         img[: len(d)] = d
         comm = np.linalg.norm(lam_s[:, None] * C - C * lam_t[None, :]) / max(np.linalg.norm(C), 1e-300) / lam_s[-1]
@@ -52,10 +56,17 @@ def evidence(geo_src, geo_tgt, spec_src, spec_tgt, landmark_rows: np.ndarray, zo
             spectral_residual=float(spectral_residual(zo.phi_src, zo.mass_src, zo.phi_tgt, to_device(img, np.int32),
                                              k=opts.spectral_k)),
             commutativity=float(comm),
-            rigidity=float(np.mean(local_rigidity(Vs[probe], Vt[d[probe]], nbr_mask))),
-            wks=float(area @ np.abs(w_s - w_t[d]).mean(axis=1)),
-            curvature=float(area @ np.abs(H_s - H_t[d]))))
+            rigidity=float(np.mean(rig)), rigidity_median=float(np.median(rig)),
+            wks=float(area @ w_dis), wks_median=weighted_median(w_dis, area),
+            curvature=float(area @ H_dis), curvature_median=weighted_median(H_dis, area)))
     return out
+
+
+def weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    """The median of ``x`` with weights ``w`` (the vertices' areas: a median over the surface, not the sampling)."""
+    order = np.argsort(x, kind="stable")
+    cum = np.cumsum(w[order])
+    return float(x[order][min(int(np.searchsorted(cum, 0.5 * cum[-1])), len(x) - 1)])
 
 
 class ChoiceReport(NamedTuple):
@@ -70,6 +81,7 @@ class ChoiceReport(NamedTuple):
       contenders: those finished by ZoomOut and weighed in the final choice (``scores`` and ``terms`` are theirs).
       trilateration_scores: ``{hypothesis: score}`` of every survivor on its trilaterated map, which picked the
         contenders (None when every survivor was finished: `isojax.config.TrackedOptions.zoomout_top`).
+      trilateration_terms: ``{hypothesis: {term: value}}``, the evidence those scores were built from (None with them).
       zoomout_terms: with ``TrackedOptions(zoomout_all=True)``, the evidence of every survivor's finished map; else
         None.
     """
@@ -82,6 +94,7 @@ class ChoiceReport(NamedTuple):
     survivors: list
     contenders: list | None = None
     trilateration_scores: dict | None = None
+    trilateration_terms: dict | None = None
     zoomout_terms: dict | None = None
 
     def to_dict(self) -> dict:
@@ -89,7 +102,7 @@ class ChoiceReport(NamedTuple):
                    scores={str(k): v for k, v in self.scores.items()},
                    terms={str(k): v for k, v in self.terms.items()}, survivors=list(self.survivors),
                    contenders=list(self.survivors if self.contenders is None else self.contenders))
-        for name in ("trilateration_scores", "zoomout_terms"):
+        for name in ("trilateration_scores", "trilateration_terms", "zoomout_terms"):
             if getattr(self, name) is not None:
                 out[name] = {str(k): v for k, v in getattr(self, name).items()}
         return out

@@ -135,6 +135,7 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
     report = final._replace(
         survivors=[int(s) for s in survivors], contenders=contenders,
         trilateration_scores=None if first_choice is None else first_choice.scores,
+        trilateration_terms=None if first_choice is None else first_choice.terms,
         zoomout_terms=finished if early and opts.zoomout_all else None)
     maps = {h: maps.get(h, first.get(h)) for h in matched}  # a survivor that lost keeps its trilaterated map
     dense, exact = maps[report.winner][0], False
