@@ -80,12 +80,15 @@ def arpack_blas():
 
 
 def arpack_ncv(k: int, n_vertices: int) -> int:
-    """ARPACK's Lanczos basis size for ``k`` eigenpairs: 1.5 k (at least 20, at most the vertex count). ARPACK's
-    default, 2 k + 1, spent more time orthogonalising than it saved in restarts: 80 eigenpairs of a 5K mesh in 0.20 s
-    against 0.22 s, of a 16K one in 0.60 s against 0.70 s (two BLAS threads; one: 0.27-0.30 s against 0.31-0.35 s and
-    0.91 s against 1.07 s), the same dense maps on 6 FAUST pairs and a jump pair; 96 was slower than the default on
-    the 5K mesh, 104-136 within a few percent of 120."""
-    return int(min(n_vertices, max(3 * k // 2, 20)))
+    """ARPACK's Lanczos basis size for ``k`` eigenpairs: 1.5 k, and at least ARPACK's default 2 k + 1 up to 60 (at
+    most the vertex count). For the default 80 eigenpairs ARPACK's default spent more time orthogonalising than it
+    saved in restarts: 80 eigenpairs of a 5K mesh in 0.20 s against 0.22 s, of a 16K one in 0.60 s against 0.70 s (two
+    BLAS threads; one: 0.27-0.30 s against 0.31-0.35 s and 0.91 s against 1.07 s), the same dense maps on 6 FAUST
+    pairs and a jump pair; 96 was slower than the default on the 5K mesh, 104-136 within a few percent of 120. A small
+    spectrum keeps the larger basis: on one machine 16 eigenpairs of an icosphere in a basis of 24 came back with one
+    of the 7-fold l = 3 group missing (a l = 4 value in its place; 20, 28 and 33-60 found it), as a Lanczos basis can
+    when a shape's symmetry makes eigenvalues exactly equal."""
+    return int(min(n_vertices, max(3 * k // 2, min(2 * k + 1, 60), 20)))
 
 
 def _memo(mesh) -> dict:
