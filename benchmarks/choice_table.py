@@ -41,15 +41,18 @@ def pick(r: dict, j: int) -> dict:
     finished = {int(k): v for k, v in c.get("zoomout_terms", c["terms"]).items()}
     if j >= len(surv):
         return r["survivors"][str(choose(finished, W, surv).winner)]
-    first = ({int(k): v for k, v in c["trilateration_scores"].items()} if "trilateration_scores" in c
-             else choose({int(k): v for k, v in c["terms"].items()}, W, surv).scores)
+    first = first_scores(r)
     top = sorted(first, key=first.get)[:j]
     return r["survivors"][str(top[0] if j == 1 else choose(finished, W, top).winner)]
 
 
 def first_scores(r: dict) -> dict:
-    """Every survivor's choice score on its trilaterated map."""
+    """Every survivor's choice score on its trilaterated map (with today's weights where the record holds the
+    trilaterated maps' terms; else the scores recorded)."""
     c = r["choice"]
+    if c.get("trilateration_terms"):
+        terms = {int(k): v for k, v in c["trilateration_terms"].items()}
+        return choose(terms, W, [int(s) for s in c["survivors"]]).scores
     if "trilateration_scores" in c:
         return {int(k): v for k, v in c["trilateration_scores"].items()}
     return choose({int(k): v for k, v in c["terms"].items()}, W, [int(s) for s in c["survivors"]]).scores

@@ -204,15 +204,21 @@ class Seeds(NamedTuple):
 @dataclasses.dataclass(frozen=True)
 class ChoiceWeights:
     """How the dense-level evidence is combined in the tracked method's choice among hypotheses: the weight of each
-    term's relative excess over the best survivor (`isojax.tracked.choice.choose`; 0 leaves a term out)."""
+    term's relative excess over the best survivor (`isojax.tracked.choice.choose`; 0 leaves a term out).
 
-    spectral_residual: float = 1.0
-    commutativity: float = 1.0
+    The defaults were chosen leave one group out on 492 recorded runs (the 144 of docs/results.md section 0, 48 harder
+    ones, 300 FAUST runs across its two subjects; `benchmarks/choice_weights.py`, docs/results.md section 0, "The
+    choice's weights"): the local rigidity, the WKS disagreement and, twice, its median, chosen by 7 of the 10 folds.
+    Before the median terms the five mean terms weighed 1 each: held out, 40 of the 492 runs confused against 54.
+    """
+
+    spectral_residual: float = 0.0
+    commutativity: float = 0.0
     rigidity: float = 1.0
     wks: float = 1.0
-    curvature: float = 1.0
+    curvature: float = 0.0
     rigidity_median: float = 0.0
-    wks_median: float = 0.0
+    wks_median: float = 2.0
     curvature_median: float = 0.0
 
     def __post_init__(self):
@@ -265,10 +271,9 @@ class TrackedOptions:
         docs/results.md section 0 read the same for 4, 3 and 2; "Which survivors ZoomOut finishes" there).
       zoomout_gap: of those, ZoomOut finishes only the survivors whose choice score on their trilaterated map is
         within this of the best survivor's (None: the best ``zoomout_top``, whatever their scores). A survivor whose
-        trilaterated map is far behind has never been the right pick once it was finished: on the 492 recorded runs
-        of docs/results.md section 0 ("Which survivors ZoomOut finishes") the default 0.9, chosen leave one group out
-        (0.9 in 9 of the 10 folds), picks what finishing all picks on every one of the 144 runs and 48 hard runs,
-        finishing 2.2 and 3.0 of their 3.9 survivors, and confuses as many of the 300 cross-subject FAUST runs.
+        trilaterated map is far behind is rarely the right pick once it is finished: the default 1.0 was chosen with
+        the weights, leave one group out on the 492 recorded runs of docs/results.md section 0 ("The choice's
+        weights"; 1.0 in 7 of the 10 folds); it finishes 2.4 of the 3.9 survivors of the 144 runs there.
       zoomout_all: finish every survivor by ZoomOut even so: `survivor_maps` then holds every survivor's finished
         map (the runner-up's included) and the choice report the evidence of those maps (``zoomout_terms``). Else a
         survivor that was not finished keeps its trilaterated map.
@@ -299,7 +304,7 @@ class TrackedOptions:
     wks_energies: int = 32
     weights: ChoiceWeights = ChoiceWeights()
     zoomout_top: int = 4
-    zoomout_gap: float | None = 0.9
+    zoomout_gap: float | None = 1.0
     zoomout_all: bool = False
     exact_isometry: bool = True
     exact_tol: float = 1e-5
@@ -351,7 +356,7 @@ _TRACKED_RULES = {
     "wks_energies": _int(2, why="energies of the wave kernel signature (default 32)"),
     "weights": _nested(ChoiceWeights, "ChoiceWeights(spectral_residual=1.0, ...) or a dict of weights"),
     "zoomout_top": _int(1, why="survivors finished by ZoomOut before the final choice (default 4: all)"),
-    "zoomout_gap": _real(0.0, optional=True, why="a difference of choice scores (default 0.9; None: no gap)"),
+    "zoomout_gap": _real(0.0, optional=True, why="a difference of choice scores (default 1.0; None: no gap)"),
     "zoomout_all": _flag,
     "exact_isometry": _flag,
     "exact_tol": _real(0.0, why="a normalised distance (default 1e-5)"),

@@ -69,8 +69,8 @@ BAD_TRACKED = {
     "rigidity_radius": [0.0, NAN],
     "probes": [0, "2000"],
     "wks_energies": [1, 32.0],
-    "weights": [{"spectral_residual": -1.0}, {"colour": 1.0}, "equal", {"spectral_residual": NAN}, {k: 0.0 for k in (
-        "spectral_residual", "commutativity", "rigidity", "wks", "curvature")}],
+    "weights": [{"spectral_residual": -1.0}, {"colour": 1.0}, "equal", {"spectral_residual": NAN},
+                dict.fromkeys(ChoiceWeights().as_dict(), 0.0)],
     "zoomout_top": [0, 1.5, None],
     "zoomout_gap": [-0.1, "0.9", float("nan")],
     "zoomout_all": ["yes", 1],

@@ -11,7 +11,7 @@ import pytest
 
 import isojax
 from isojax.config import ChoiceWeights
-from isojax.tracked.choice import choose
+from isojax.tracked.choice import choose, weighted_median
 from isojax.tracked.hypotheses import Hypotheses, build_coarse, fine_prediction_cost, make_level, prune
 
 
@@ -76,10 +76,11 @@ def test_prune_follows_its_rules(seed):
 
 def test_choose_equals_a_brute_force_score():
     rng = np.random.default_rng(7)
-    names = ("spectral_residual", "commutativity", "rigidity", "wks", "curvature")
+    names = tuple(ChoiceWeights().as_dict())
     survivors = [3, 0, 5, 9]
     terms = {s: {t: float(rng.uniform(0.5, 2.0)) for t in names} for s in survivors}
-    weights = ChoiceWeights(spectral_residual=1.0, commutativity=0.5, rigidity=2.0, wks=0.0, curvature=1.0)
+    weights = ChoiceWeights(spectral_residual=1.0, commutativity=0.5, rigidity=2.0, wks=0.0, curvature=1.0,
+                            rigidity_median=0.5, wks_median=0.0, curvature_median=3.0)
     rep = choose(terms, weights, survivors)
     w = weights.as_dict()
     score = {s: sum(w[t] * (terms[s][t] / min(terms[q][t] for q in survivors) - 1) for t in names)
@@ -94,6 +95,20 @@ def test_choose_equals_a_brute_force_score():
     assert choose(terms, weights, survivors).scores == pytest.approx(rep.scores)
     alone = choose(terms, weights, [5])
     assert (alone.winner, alone.runner_up, alone.margin) == (5, -1, 0.0)
+
+
+def test_weighted_median_equals_the_median_of_repeated_values():
+    # Integer weights: the weighted median is the lower median of each value repeated its weight's times.
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        n = int(rng.integers(1, 12))
+        x, w = rng.normal(size=n).round(1), rng.integers(1, 6, size=n)
+        rep = np.sort(np.repeat(x, w))
+        assert weighted_median(x, w.astype(float)) == rep[(len(rep) + 1) // 2 - 1]
+    # Scale-free in the weights, and one value far out moves it no further than the next value.
+    x, w = np.array([1.0, 2.0, 3.0, 4.0, 5.0]), np.array([0.1, 0.2, 0.4, 0.2, 0.1])
+    assert weighted_median(x, w) == weighted_median(x, 7.0 * w) == 3.0
+    assert weighted_median(np.array([1.0, 2.0, 3.0, 4.0, 1e9]), w) == 3.0
 
 
 def test_coarse_hypotheses_are_the_lowest_l_patterns_through_the_papers_stages(demo48):

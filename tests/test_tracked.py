@@ -15,9 +15,11 @@ import numpy as np
 import pytest
 
 import isojax
+from isojax.config import ChoiceWeights
 from isojax.eval.groundtruth import VertexMap
 from isojax.eval.protocol import shuffle_and_move
 from isojax.geometry.mesh import inverse_permutation
+from isojax.tracked.choice import choose
 from isojax.tracked.dense import anchor_weights, refine_vertices, trilaterate
 
 HERE = Path(__file__).parent
@@ -71,6 +73,12 @@ def test_zoomout_finishes_the_best_few_on_their_trilaterated_maps(demo, demo_res
     assert sorted(c["trilateration_scores"], key=c["trilateration_scores"].get)[:j] == [str(h) for h in
                                                                                         c["contenders"]]
     assert c["winner"] in c["contenders"] and set(c["scores"]) == {str(h) for h in c["contenders"]}
+    # The trilaterated maps' evidence is reported and gives their scores (a record can replay any weights).
+    tri_terms = {int(h): t for h, t in c["trilateration_terms"].items()}
+    assert set(tri_terms) == set(survivors) and all(set(t) == set(ChoiceWeights().as_dict())
+                                                     for t in tri_terms.values())
+    replay = choose(tri_terms, isojax.TrackedOptions().weights, survivors).scores
+    assert replay == pytest.approx({int(h): v for h, v in c["trilateration_scores"].items()})
     assert both.choice["zoomout_terms"] == full.choice["terms"] and "zoomout_terms" not in c
     assert {k: both.choice[k] for k in ("winner", "margin", "contenders")} == \
         {k: c[k] for k in ("winner", "margin", "contenders")}
@@ -82,7 +90,8 @@ def test_zoomout_finishes_the_best_few_on_their_trilaterated_maps(demo, demo_res
     # The default: the survivors within zoomout_gap of the best on their trilaterated maps are finished.
     gap = demo_result.tracked.choice
     tri = {int(h): v for h, v in gap["trilateration_scores"].items()}
-    assert gap["contenders"] == sorted((h for h in tri if tri[h] - min(tri.values()) <= 0.9), key=tri.get)
+    g = isojax.TrackedOptions().zoomout_gap
+    assert gap["contenders"] == sorted((h for h in tri if tri[h] - min(tri.values()) <= g), key=tri.get)
     assert gap["contenders"][0] == int(min(tri, key=tri.get)) and gap["winner"] == full.choice["winner"]
     np.testing.assert_array_equal(demo_result.dense_map, full.survivor_maps[full.choice["winner"]])
     one = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_top=1))).tracked
