@@ -267,8 +267,9 @@ class TrackedOptions:
         evidence measured on their trilaterated maps (a ZoomOut costs more than everything else a survivor needs).
         At least ``survivors`` (the default): every survivor is finished and the choice weighs every finished map;
         1: the choice on the trilaterated maps stands. Fewer is faster and flips more often on hard pairs: on 300
-        cross-subject FAUST runs 3 confused 56 and 2 confused 74 where finishing all confused 52 (the 144 runs of
-        docs/results.md section 0 read the same for 4, 3 and 2; "Which survivors ZoomOut finishes" there).
+        cross-subject FAUST runs 3 confused 56 and 2 confused 74 where finishing all confused 52, with the choice's
+        weights before the median terms (the 144 runs of docs/results.md section 0 read the same for 4, 3 and 2;
+        "Which survivors ZoomOut finishes" there).
       zoomout_gap: of those, ZoomOut finishes only the survivors whose choice score on their trilaterated map is
         within this of the best survivor's (None: the best ``zoomout_top``, whatever their scores). A survivor whose
         trilaterated map is far behind is rarely the right pick once it is finished: the default 1.0 was chosen with
