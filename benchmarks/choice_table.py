@@ -19,11 +19,15 @@ import collections
 import glob
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
-from isojax.config import ChoiceWeights
-from isojax.tracked.choice import choose
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from choice_weights import picked, prepare  # noqa: E402
+
+from isojax.config import ChoiceWeights  # noqa: E402
+from isojax.tracked.choice import choose  # noqa: E402
 
 W = ChoiceWeights()
 JS = (4, 3, 2, 1)
@@ -60,13 +64,7 @@ def first_scores(r: dict) -> dict:
 
 def pick_gap(r: dict, g: float) -> tuple[dict, int]:
     """``(scores of the pick, survivors finished)`` when ZoomOut finishes those within ``g`` of the best."""
-    c = r["choice"]
-    finished = {int(k): v for k, v in c.get("zoomout_terms", c["terms"]).items()}
-    first = first_scores(r)
-    best = min(first.values())
-    top = [h for h in sorted(first, key=first.get) if first[h] - best <= g]
-    win = top[0] if len(top) == 1 else choose(finished, W, top).winner
-    return r["survivors"][str(win)], len(top)
+    return picked(prepare(r), W.as_dict(), g)
 
 
 GAPS = (0.1, 0.25, 0.5, 0.75, 0.9, 1.0, 1.5, 2.0, float("inf"))

@@ -42,14 +42,20 @@ GAPS = (0.1, 0.25, 0.5, 0.75, 0.9, 1.0, 1.5, 2.0, 3.0, float("inf"))
 
 
 def load(pattern: str, group: str | None) -> list[dict]:
-    rows = [json.loads(line) for f in sorted(glob.glob(pattern)) for line in open(f)]
+    rows = [prepare(json.loads(line)) for f in sorted(glob.glob(pattern)) for line in open(f)]
     for r in rows:
         r["group"] = group or r["dataset"]
+    return rows
+
+
+def prepare(r: dict) -> dict:
+    """A record with its survivors and both maps' terms read once (integer keys), for `picked`; returns it."""
+    if "_surv" not in r:
         c = r["choice"]
         r["_surv"] = [int(s) for s in c["survivors"]]
         r["_fin"] = {int(k): v for k, v in c.get("zoomout_terms", c["terms"]).items()}
         r["_tri"] = {int(k): v for k, v in (c.get("trilateration_terms") or {}).items()}
-    return rows
+    return r
 
 
 def pick(r: dict, W: dict, gap: float) -> dict:
