@@ -43,10 +43,10 @@ def unrolled(phi_s, mass_s, phi_t, nbrs, img0, sub, *, k_init=10, k_final=80, st
     img_sub, A = img0[sub], phi_s[sub]
     for k in range(k_init, k_final + 1, step):
         C = _lstsq(A[:, :k], phi_t[img_sub, :k])
-        img_sub, _ = dense._search(A[:, :k], phi_t[:, :k] @ C.T, nbrs[img_sub], batch)
+        img_sub = dense._search(A[:, :k], phi_t[:, :k] @ C.T, nbrs[img_sub], batch)
     C = _lstsq(A[:, :k_final], phi_t[img_sub, :k_final])
     img = img0.at[sub].set(img_sub)
-    img, _ = dense._search(phi_s[:, :k_final], phi_t[:, :k_final] @ C.T, nbrs[img], batch)
+    img = dense._search(phi_s[:, :k_final], phi_t[:, :k_final] @ C.T, nbrs[img], batch)
     return img.astype(jnp.int32), dense.functional_map(phi_s, mass_s, phi_t, img, k_final)
 
 

@@ -365,8 +365,7 @@ _TRACKED_RULES = {
 
 
 #: Fields that only the paper's method reads; a tracked config refuses a non-default value for them.
-_PAPER_ONLY = {"flips": "paper", "flip_candidates": 4, "soft": "off", "assignment_cost": "l2",
-               "assignment_solver": "scipy"}
+_PAPER_ONLY = {"flips": "paper", "flip_candidates": 4, "soft": "off", "assignment_cost": "l2"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -382,8 +381,8 @@ class MatchConfig:
     that depends on the vertex order.
 
     Attributes:
-      method: ``"tracked"`` (the default) or ``"paper"``. ``flips``, ``flip_candidates``, ``soft``,
-        ``assignment_cost`` and ``assignment_solver`` are options of the paper's method only, ``tracked`` of the
+      method: ``"tracked"`` (the default) or ``"paper"``. ``flips``, ``flip_candidates``, ``soft`` and
+        ``assignment_cost`` are options of the paper's method only, ``tracked`` of the
         tracked method only.
       tracked: `TrackedOptions`, the tracked method's own knobs (hypotheses, survivors, refinement, ZoomOut, the
         choice's weights, the exact-isometry snap).
@@ -401,8 +400,9 @@ class MatchConfig:
         ``"l2+curvature"`` (w1 L2 + w2 kappa, Sec. 7). (D_iso, the isometry cost the greedy minimises, is not an
         option.)
       curvature_weights: (w1, w2) for ``"l2+curvature"`` (the paper: 0.5, 0.5).
-      assignment_solver: ``"scipy"`` (`scipy.optimize.linear_sum_assignment`) or ``"jax"`` (optax's jit-able
-        Hungarian); both give the same matching.
+      assignment_solver: ``"scipy"`` (`scipy.optimize.linear_sum_assignment`, one candidate at a time) or ``"jax"``
+        (optax's jit-able Hungarian, vmapped over the candidates), for both methods; both give a minimum-cost
+        matching (they may differ where two matchings cost the same to float32 rounding).
       greedy: ``"sequential"`` (the paper's traversal), ``"batched"`` (all proposals at once, a conflict-free subset
         accepted per round) or ``"off"``.
       moves: ``"paper"``: exactly the pseudocode of Sec. 5.2 (s_i takes t_c if that lowers v_iso, then s_i^+ takes

@@ -172,3 +172,23 @@ def test_patch_curvature_of_a_sphere_is_scale_free(large_icosphere):
     big = load_mesh((large_icosphere.vertices * 3.0, large_icosphere.faces))
     geo_big = MeshGeodesics(big)
     np.testing.assert_allclose(patch_curvature(big, b, geo_big.diameter), kappa, rtol=1e-9)
+
+
+def test_both_solvers_of_assign_all_give_minimum_cost_matchings_of_every_candidate():
+    from isojax.stages.batch import assign_all
+
+    problems = [pad_cost(np.random.default_rng(s).random((12, 10)), 16, seed=s) for s in range(4)]
+    _, ms, mt = problems[0]
+    costs = np.stack([P for P, _, _ in problems]).astype(np.float32)
+    costs[1] = np.round(costs[1] * 4) / 4  # ties: several minimum-cost matchings
+    got = {solver: assign_all(costs, ms, mt, solver) for solver in ("scipy", "jax")}
+    for c, s, j in zip(costs, got["scipy"], got["jax"], strict=True):
+        assert s.dtype == j.dtype == np.int32
+        cost = []
+        for p in (s, j):  # a matching of the real bases (the surplus rows and the padding: -1) ...
+            rows = np.flatnonzero(p >= 0)
+            assert ms[rows].all() and mt[p[rows]].all()
+            assert len(set(p[rows])) == len(rows) == min(ms.sum(), mt.sum())
+            cost.append(c[rows, p[rows]].astype(np.float64).sum())
+        np.testing.assert_allclose(cost[0], cost[1], rtol=1e-6)  # ... of the same, minimum cost
+        np.testing.assert_array_equal(s, linear_assignment(c, ms, mt))

@@ -15,6 +15,7 @@ from isojax.tracked.dense import (
     anchor_weights,
     candidate_count,
     local_rigidity,
+    nearest_columns,
     refine_vertices,
     spectral_residual,
     target_neighborhoods,
@@ -53,6 +54,44 @@ def test_refine_vertices_equals_a_loop(setup):
         cost = [np.sum(W[i] * np.abs(rows[:, v] - D_S[i])) / W[i].sum() for v in cand]
         assert float(got.cost[i]) == pytest.approx(min(cost), rel=1e-4, abs=1e-6)
         assert float(got.cost[i]) <= float(got.cost_old[i]) + 1e-7
+
+
+def test_nearest_columns_are_top_k_s_on_the_host():
+    import jax
+
+    rng = np.random.default_rng(4)
+    R = rng.random((12, 300)).astype(np.float32)
+    R[:, 7] = R[:, 40] = 1e-3 * R[:, 7]  # the two smallest tie: ordered by column, as top_k orders them
+    R[3, :] = 1e3  # a row of one value throughout: which k columns is open, in increasing order
+    for k in (2, 16, 299, 300, 512):
+        want, got = np.asarray(jax.lax.top_k(-jnp.asarray(R), min(k, 300))[1]), nearest_columns(R, k)
+        np.testing.assert_array_equal(np.delete(got, 3, 0), np.delete(want, 3, 0))
+        assert np.all(np.diff(got[3]) > 0) and len(got[3]) == min(k, 300)
+    got = nearest_columns(R, 8, n_real=5)
+    np.testing.assert_array_equal(got[:5], nearest_columns(R[:5], 8))
+    np.testing.assert_array_equal(got[5:], np.broadcast_to(np.arange(8), (7, 8)))  # padding rows: any columns
+    assert got.dtype == np.int32
+
+
+def test_refine_and_trilaterate_take_the_host_s_nearest_columns_for_their_own(setup):
+    geo, lm = setup
+    n = len(lm)
+    D = geo.pairwise(lm)
+    rng = np.random.default_rng(2)
+    img = np.array([rng.choice(np.flatnonzero(geo.rows([v])[0] <= 0.05 * geo.diameter)) for v in lm])
+    rows, mask = geo.normalized_rows(img), rng.random(n) > 0.2
+    W = anchor_weights(f32(D), jnp.asarray(mask), 0.15)
+    own = refine_vertices(f32(rows), f32(D), W, jnp.asarray(mask), n_cand=32)
+    given = refine_vertices(f32(rows), f32(D), W, jnp.asarray(mask), jnp.asarray(nearest_columns(f32(rows), 32)),
+                            n_cand=32)
+    for a, b in zip(own, given, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    S = geo.normalized_rows(lm)
+    own = trilaterate(f32(S), f32(rows), jnp.ones(n, bool), f32(D), k=5, n_cand=64)
+    given = trilaterate(f32(S), f32(rows), jnp.ones(n, bool), f32(D), jnp.asarray(nearest_columns(f32(rows), 64)),
+                        k=5, n_cand=64)
+    for a, b in zip(own, given, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_trilaterate_equals_a_loop(setup):

@@ -198,11 +198,30 @@ def test_the_paper_preset_gives_the_papers_maps_exactly(demo):
 
 def test_paper_only_options_are_refused_by_the_tracked_method_in_one_line():
     for change in ({"flips": "orientation"}, {"soft": "refine"}, {"assignment_cost": "l2+curvature"},
-                   {"assignment_solver": "jax"}, {"flip_candidates": 8}):
+                   {"flip_candidates": 8}):
         with pytest.raises(isojax.ConfigError, match=r"option of the paper's method; use MatchConfig.paper\(") as e:
             isojax.MatchConfig(**change)
         assert "\n" not in str(e.value)
         assert isojax.MatchConfig.paper(**change).method == "paper"
+
+
+def test_the_tracked_method_hands_its_assignment_solver_to_every_initial_matching(demo, monkeypatch):
+    from isojax.stages import batch
+    from isojax.tracked import hypotheses
+
+    seen = []
+
+    def spy(cost, mask_src, mask_tgt, solver="scipy"):
+        seen.append((np.asarray(cost).shape[0], solver))
+        return batch.assign_all(cost, mask_src, mask_tgt, solver)
+
+    monkeypatch.setattr(hypotheses, "assign_all", spy)
+    cfg = isojax.MatchConfig(assignment_solver="jax")
+    assert cfg.method == "tracked"
+    hypotheses.build_coarse(hypotheses.make_level(*(isojax.MeshGeodesics(m) for m in demo),
+                                                  *(isojax.sample_bases(isojax.MeshGeodesics(m), 0.1, seed=s)
+                                                    for s, m in enumerate(demo))), cfg)
+    assert seen == [(cfg.n_hypotheses, "jax")]
 
 
 def test_a_report_with_a_dense_map_reads_back(tmp_path, demo_result):

@@ -103,7 +103,7 @@ def _add_config_flags(p: argparse.ArgumentParser, fields: tuple[str, ...]) -> No
         "moves": "greedy moves: the paper's pseudocode, or injective swaps",
         "flips": "sign pattern: the paper's lowest L, or the best orientation-keeping map of the 4 lowest",
         "soft": "the soft-isometry solver: off, as the initial matching, or as a refiner after the greedy",
-        "assignment_solver": "Hungarian solver for the initial matching (both give the same matching)",
+        "assignment_solver": "initial matchings' solver: SciPy's, or optax's jit-able Hungarian (both minimum-cost)",
     }
     for field, text in helps.items():
         if field in fields:

@@ -15,8 +15,8 @@ from .._timing import no_timer
 from ..config import MatchConfig
 from ..geometry.orientation import neighbor_triples, orientation_agreement, tangent_directions
 from ..result import MatchResult, PaperDetails
-from ..stages.assignment import linear_assignment, patch_curvature
-from ..stages.batch import Candidates, PaddedPair, SpectralOutput, hungarian_all, pad_pair, refine_stage, run_stages
+from ..stages.assignment import patch_curvature
+from ..stages.batch import Candidates, PaddedPair, SpectralOutput, assign_all, pad_pair, refine_stage, run_stages
 from ..stages.signflip import sign_patterns
 
 __all__ = ["run", "curvature_term", "stages", "assign", "finish"]
@@ -66,10 +66,7 @@ def assign(cost, pair: PaddedPair, config: MatchConfig) -> np.ndarray:
             return soft_match(pair.D_src, pair.D_tgt, pair.mask_src, pair.mask_tgt, C, init_kind="cost").perm
 
         return np.asarray(jax.vmap(one)(cost))
-    if config.assignment_solver == "scipy":
-        cost = np.asarray(cost)
-        return np.stack([linear_assignment(c, pair.mask_src, pair.mask_tgt) for c in cost]).astype(np.int32)
-    return np.asarray(hungarian_all(cost, pair.mask_src, pair.mask_tgt))
+    return assign_all(cost, pair.mask_src, pair.mask_tgt, config.assignment_solver)
 
 
 def _soft_refined(pair: PaddedPair, cands: Candidates, radius: float, config: MatchConfig) -> Candidates:

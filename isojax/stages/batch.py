@@ -25,14 +25,14 @@ import numpy as np
 from .._kernels import kernel, returned
 from .._timing import no_timer
 from ..config import GreedyOptions, SpectralOptions
-from .assignment import combined_cost, hungarian, l2_cost
+from .assignment import combined_cost, hungarian, l2_cost, linear_assignment
 from .cost import isometry_measures
 from .embedding import spectral_embedding
 from .greedy import greedy
 from .signflip import sign_flip_scores, sign_patterns
 
 __all__ = ["BUCKET", "bucket_size", "pad", "PaddedPair", "pad_pair", "SpectralOutput", "spectral_stage",
-           "Candidates", "refine_stage", "hungarian_all", "run_stages"]
+           "Candidates", "refine_stage", "hungarian_all", "assign_all", "run_stages"]
 
 #: Padded sizes are multiples of this.
 BUCKET = 16
@@ -193,6 +193,17 @@ def refine_stage(D_src, D_tgt, perm_initial, mask_src, mask_tgt, *, neighbor_cut
 def hungarian_all(cost, mask_src, mask_tgt) -> jax.Array:
     """Sec. 5.1 for each candidate: ``[M, P]`` int32 Hungarian matchings of ``[M, P, P]`` costs (optax's, vmapped)."""
     return jax.vmap(hungarian, in_axes=(0, None, None))(cost, mask_src, mask_tgt)
+
+
+def assign_all(cost, mask_src, mask_tgt, solver: str = "scipy") -> np.ndarray:
+    """Sec. 5.1 for each candidate, ``[M, P]`` int32 NumPy: SciPy's assignment one candidate at a time
+    (``solver="scipy"``; on a CPU 4x faster than optax's vmapped Hungarian at 16 candidates of 128 bases) or
+    `hungarian_all` (``"jax"``). Both give a minimum-cost matching; where two matchings cost the same to float32
+    rounding, they may take different ones."""
+    if solver == "scipy":
+        cost, mask_src, mask_tgt = np.asarray(cost), np.asarray(mask_src), np.asarray(mask_tgt)
+        return np.stack([linear_assignment(c, mask_src, mask_tgt) for c in cost]).astype(np.int32)
+    return np.asarray(hungarian_all(cost, mask_src, mask_tgt))
 
 
 def run_stages(pair: PaddedPair, kappa, cutoff: float, spectral: SpectralOptions, greedy_options: GreedyOptions, *,

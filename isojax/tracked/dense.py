@@ -34,7 +34,8 @@ from .._kernels import kernel, returned
 from ..stages.batch import pad
 
 __all__ = ["VERTEX_BUCKET", "vertex_bucket", "RefineResult", "anchor_weights", "refine_vertices", "trilaterate",
-           "exact_votes", "exact_dense", "candidate_count", "target_neighborhoods", "mesh_neighborhoods",
+           "exact_votes", "exact_dense", "nearest_columns", "candidate_count", "target_neighborhoods",
+           "mesh_neighborhoods",
            "zoomout_local", "functional_map", "map_of", "spectral_residual", "local_rigidity", "Landmarks",
            "fine_landmarks", "refine_images", "ZoomOutInputs", "zoomout_inputs", "trilaterated_map", "zoomout_map",
            "dense_map", "snap_exact"]
@@ -83,8 +84,8 @@ def anchor_weights(D_S: jax.Array, mask: jax.Array, scale: float | jax.Array | N
 
 
 @kernel(static_argnames=("n_cand", "batch"))
-def refine_vertices(rows_T: jax.Array, D_S: jax.Array, W: jax.Array, mask: jax.Array, *, n_cand: int = 512,
-                    batch: int = 16) -> RefineResult:
+def refine_vertices(rows_T: jax.Array, D_S: jax.Array, W: jax.Array, mask: jax.Array, nearest: jax.Array | None = None,
+                    *, n_cand: int = 512, batch: int = 16) -> RefineResult:
     """One Jacobi round of vertex-level refinement (all images move at once, from the same rows; the caller
     recomputes Dijkstra rows from the moved images between rounds).
 
@@ -94,6 +95,8 @@ def refine_vertices(rows_T: jax.Array, D_S: jax.Array, W: jax.Array, mask: jax.A
       D_S: ``[n, n]`` normalised source distances between the source points.
       W: ``[n, n]`` anchor weights (`anchor_weights`; row i: how much anchor j counts for point i).
       mask: ``[n]`` bool, real matched points.
+      nearest: optional ``[n, n_cand]`` int32, each row's ``n_cand`` smallest columns, nearest first
+        (`nearest_columns`, on the host); None: ``jax.lax.top_k`` here (on a CPU 2.5x slower than NumPy's).
       n_cand: candidates per point: the target vertices nearest its current image (static).
       batch: points evaluated at once inside ``lax.map`` (static; bounds memory to batch x n_cand x n floats).
 
@@ -102,7 +105,7 @@ def refine_vertices(rows_T: jax.Array, D_S: jax.Array, W: jax.Array, mask: jax.A
     """
     n, V = rows_T.shape
     k = min(n_cand, V)
-    _, cand = jax.lax.top_k(-rows_T, k)  # [n, k] nearest vertices to each current image
+    cand = jax.lax.top_k(-rows_T, k)[1] if nearest is None else nearest  # [n, k] nearest vertices to each image
     # The current image first, whatever top_k does with ties at distance 0 (coincident vertices).
     cur = jnp.argmin(rows_T, axis=1)
     cand = jnp.concatenate([cur[:, None], cand[:, :-1]], axis=1)
@@ -121,8 +124,9 @@ def refine_vertices(rows_T: jax.Array, D_S: jax.Array, W: jax.Array, mask: jax.A
 
 
 @kernel(static_argnames=("k", "n_cand", "batch"))
-def trilaterate(S: jax.Array, T: jax.Array, lm_mask: jax.Array, D_lm: jax.Array, *, k: int = 12, n_cand: int = 256,
-                eps: float | jax.Array = 0.02, batch: int = 128) -> tuple[jax.Array, jax.Array]:
+def trilaterate(S: jax.Array, T: jax.Array, lm_mask: jax.Array, D_lm: jax.Array, nearest: jax.Array | None = None, *,
+                k: int = 12, n_cand: int = 256, eps: float | jax.Array = 0.02,
+                batch: int = 128) -> tuple[jax.Array, jax.Array]:
     """Local trilateration of every source vertex from matched landmarks (s_j -> t_j).
 
     Vertex x is placed from the k landmarks nearest its geodesically nearest landmark j0 (taken per landmark, so the
@@ -134,6 +138,8 @@ def trilaterate(S: jax.Array, T: jax.Array, lm_mask: jax.Array, D_lm: jax.Array,
       T: ``[n, Vt]`` normalised target distances from each landmark's image t_j to every target vertex.
       lm_mask: ``[n]`` bool, real landmarks (padding rows are never chosen).
       D_lm: ``[n, n]`` normalised source distances between the landmarks.
+      nearest: optional ``[n, n_cand]`` int32, the target vertices nearest each image, nearest first
+        (`nearest_columns` of ``T``); None: ``jax.lax.top_k`` here.
       k: landmarks per vertex (static); n_cand: candidate target vertices per vertex (static).
       eps: the weights' offset (normalised distance).
       batch: source vertices per ``lax.map`` step (static).
@@ -145,7 +151,7 @@ def trilaterate(S: jax.Array, T: jax.Array, lm_mask: jax.Array, D_lm: jax.Array,
     kk, kc = min(k, n), min(n_cand, T.shape[1])
     big = jnp.asarray(1e6, S.dtype)
     Sm = jnp.where(lm_mask[:, None], S, big)
-    _, cand_of = jax.lax.top_k(-T, kc)  # [n, kc] target vertices nearest each landmark's image
+    cand_of = jax.lax.top_k(-T, kc)[1] if nearest is None else nearest  # [n, kc] target vertices nearest each image
     L = jnp.where(lm_mask[:, None] & lm_mask[None, :], D_lm, big)
     _, nbl = jax.lax.top_k(-L, kk)  # [n, kk] nearest landmarks of each landmark (by source distance)
     R_all = T[nbl[:, :, None], cand_of[:, None, :]]  # [n, kk, kc]
@@ -231,6 +237,25 @@ def exact_dense(S: jax.Array, T: jax.Array, lm_mask: jax.Array, D_lm: jax.Array,
     return jax.lax.map(one, (j0, jnp.arange(Vs), img), batch_size=min(batch, Vs)).astype(jnp.int32)
 
 
+def nearest_columns(rows: np.ndarray, k: int, n_real: int | None = None) -> np.ndarray:
+    """``[P, min(k, V)]`` int32: the columns of each row's ``k`` smallest entries, smallest first (ties by column), as
+    ``jax.lax.top_k(-rows, k)`` orders them; which of the entries tied with the k-th smallest are taken may differ.
+    NumPy's partition, then a sort of the ``k`` taken: on a [128, 5120] float32 block with k = 512, 7 ms against
+    XLA's top_k's 19 ms on this project's 2-core CPU. Rows from ``n_real`` on (padding) get columns 0..k-1."""
+    rows = np.asarray(rows)
+    P, V = rows.shape
+    k = min(k, V)
+    n = P if n_real is None else min(n_real, P)
+    out = np.broadcast_to(np.arange(k, dtype=np.int32), (P, k)).copy()
+    if n:
+        real = rows[:n]
+        idx = np.sort(np.argpartition(real, k - 1, axis=1)[:, :k] if k < V else
+                      np.broadcast_to(np.arange(V), (n, V)), axis=1)
+        order = np.argsort(np.take_along_axis(real, idx, 1), axis=1, kind="stable")
+        out[:n] = np.take_along_axis(idx, order, 1)
+    return out
+
+
 def candidate_count(S_rows: np.ndarray, radius: float, n_vertices_tgt: int, n_vertices_src: int,
                     factor: float = 1.5) -> int:
     """A static candidate count for `trilaterate`: the most source vertices within ``factor * radius`` of a
@@ -272,25 +297,34 @@ def functional_map(phi_s: jax.Array, mass_s: jax.Array, phi_t: jax.Array, img: j
 map_of = kernel(functional_map, static_argnames=("k",))
 
 
-def _lstsq_map(A: jax.Array, B: jax.Array, active=None, k=None) -> jax.Array:
+def _lstsq_map(A: jax.Array, B: jax.Array, active=None, k=None, G=None) -> jax.Array:
     """``[w, w]`` least-squares C with A C ~ B, by the normal equations with a small ridge (A is tall).
 
     With ``active`` (``[w]`` 1 for the first ``k`` columns, 0 after; A and B zero past k) the fit is that of the first
-    k columns, zero elsewhere: the inactive block of the normal matrix is the identity."""
-    G = A.T @ A
+    k columns, zero elsewhere: the inactive block of the normal matrix is the identity. ``G``: A^T A if known (ZoomOut
+    computes it once for the iterations that share A's columns, masking it: the same numbers as A^T A of the masked A).
+    """
+    G = A.T @ A if G is None else G
     if active is None:
         return jnp.linalg.solve(G + 1e-8 * jnp.trace(G) / G.shape[0] * jnp.eye(G.shape[0], dtype=G.dtype), A.T @ B)
     return jnp.linalg.solve(G + jnp.diag(1e-8 * jnp.trace(G) / k * active + (1 - active)), A.T @ B)
 
 
-def _search(q: jax.Array, emb_t: jax.Array, cand: jax.Array, batch: int) -> tuple[jax.Array, jax.Array]:
+def _search(q: jax.Array, emb_t: jax.Array, cand: jax.Array, batch: int) -> jax.Array:
     """For each source row q_x, the candidate y in cand[x] minimising ||q_x - emb_t[y]|| (emb_t = Phi_T C^T carries
-    the target's diracs to the source basis, pyFM's convention)."""
+    the target's diracs to the source basis, pyFM's convention).
+
+    ||q_x - e_y||^2 = ||e_y||^2 - 2 q_x . e_y + ||q_x||^2, and the last term is the same for every candidate of x, so
+    the candidates are ranked by the first two: one matrix-vector product per vertex instead of a difference and a
+    sum of squares. The gathers promise in-bounds indices (neighbourhoods and maps hold target vertices): XLA then
+    skips clamping every gathered row. Together 1.2-2.5x faster than the plain form on a FAUST 5K pair, the same maps
+    (``.scratch`` A/B of the whole `zoomout_local`; the choice among near-equal candidates can differ by rounding)."""
+    sq = jnp.sum(emb_t * emb_t, axis=1)
+
     def one(args):
         qx, cx = args
-        d = jnp.sum((emb_t[cx] - qx[None, :]) ** 2, axis=1)
-        b = jnp.argmin(d)
-        return cx[b], d[b]
+        d = sq.at[cx].get(mode="promise_in_bounds") - 2.0 * (emb_t.at[cx].get(mode="promise_in_bounds") @ qx)
+        return cx[jnp.argmin(d)]
 
     return jax.lax.map(one, (q, cand), batch_size=batch)
 
@@ -331,18 +365,19 @@ def zoomout_local(phi_s, mass_s, phi_t, nbrs, img0, sub, *, k_init: int = 10, k_
     for width, ks in groups.items():
         A, Pt = phi_s[sub, :width], phi_t[:, :width]
         cols = jnp.arange(width)
+        G = A.T @ A  # the iterations' normal matrices are its masked blocks
 
-        def iteration(i, img_sub, A=A, Pt=Pt, cols=cols, k0=ks[0]):
+        def iteration(i, img_sub, A=A, Pt=Pt, G=G, cols=cols, k0=ks[0]):
             k = k0 + i * step
             m = (cols < k).astype(A.dtype)  # the first k basis functions; the rest zero in A, B and C
             Am = A * m
-            C = _lstsq_map(Am, Pt[img_sub] * m, active=m, k=k)
-            return _search(Am, Pt @ C.T, nbrs[img_sub], batch)[0]
+            C = _lstsq_map(Am, Pt[img_sub] * m, active=m, k=k, G=G * (m[:, None] * m[None, :]))
+            return _search(Am, Pt @ C.T, nbrs[img_sub], batch)
 
         img_sub = jax.lax.fori_loop(0, len(ks), iteration, img_sub)
     C = _lstsq_map(phi_s[sub, :k_final], phi_t[img_sub, :k_final])
     img = img0.at[sub].set(img_sub)
-    img, _ = _search(phi_s[:, :k_final], phi_t[:, :k_final] @ C.T, nbrs[img], batch)
+    img = _search(phi_s[:, :k_final], phi_t[:, :k_final] @ C.T, nbrs[img], batch)
     return img.astype(jnp.int32), functional_map(phi_s, mass_s, phi_t, img, k_final)
 
 
@@ -408,7 +443,16 @@ class Landmarks(NamedTuple):
 
     def target_rows(self, geo_tgt, images) -> jax.Array:
         """``[P, Vt_padded]`` normalised target rows from ``images`` (``[n]`` vertices; padding far, 1e3)."""
-        return to_device(pad(geo_tgt.normalized_rows(images), (self.size, self.size_tgt), self.D.dtype, 1e3))
+        return to_device(self._padded_rows(geo_tgt, images))
+
+    def target_rows_nearest(self, geo_tgt, images, n_nearest: int) -> tuple[jax.Array, jax.Array]:
+        """`target_rows`, and ``[P, n_nearest]`` the target vertices nearest each image, nearest first
+        (`nearest_columns`, found on the host before the rows go to the device)."""
+        rows = self._padded_rows(geo_tgt, images)
+        return to_device(rows), to_device(nearest_columns(rows, n_nearest, self.n))
+
+    def _padded_rows(self, geo_tgt, images) -> np.ndarray:
+        return pad(geo_tgt.normalized_rows(images), (self.size, self.size_tgt), self.D.dtype, 1e3)
 
 
 def fine_landmarks(geo_src, geo_tgt, fine) -> Landmarks:
@@ -429,8 +473,8 @@ def refine_images(geo_tgt, lm: Landmarks, images: np.ndarray, matched: np.ndarra
     W = anchor_weights(lm.D, ok, scale)
     img = np.asarray(images, dtype=np.int64)
     for _ in range(rounds):
-        new = np.asarray(refine_vertices(lm.target_rows(geo_tgt, img), lm.D, W, ok, n_cand=n_cand).img,
-                         np.int64)[: lm.n]
+        rows, nearest = lm.target_rows_nearest(geo_tgt, img, n_cand)
+        new = np.asarray(refine_vertices(rows, lm.D, W, ok, nearest, n_cand=n_cand).img, np.int64)[: lm.n]
         moved = np.where(matched[: lm.n], new, img)
         if np.array_equal(moved, img):
             break
@@ -470,16 +514,18 @@ def zoomout_inputs(spec_src, spec_tgt, mesh_tgt, *, n_neighbors: int, n_subsampl
         subsample=to_device(pad(sub, (min(n_subsample, Vs),), fill=int(sub[0]))))
 
 
-def trilaterated_map(lm: Landmarks, tgt_rows: jax.Array, matched: np.ndarray, *, k: int, n_cand: int,
+def trilaterated_map(lm: Landmarks, geo_tgt, images: np.ndarray, matched: np.ndarray, *, k: int, n_cand: int,
                      eps: float) -> jax.Array:
     """A dense map from matched landmarks by `trilaterate`: ``[Vs_padded]`` int32 (padding rows: whatever
     `trilaterate` gives them).
 
     Args:
-      lm: the landmarks; tgt_rows: ``[P, Vt_padded]`` target rows from their images (`Landmarks.target_rows`);
-      matched: ``[P]`` which landmarks have an image; k, n_cand, eps: as `trilaterate`.
+      lm: the landmarks; geo_tgt: the target's geodesics; images: ``[n]`` the landmarks' target vertices (their
+        rows: `Landmarks.target_rows_nearest`); matched: ``[P]`` which landmarks have an image; k, n_cand, eps: as
+        `trilaterate`.
     """
-    return trilaterate(lm.rows_padded, tgt_rows, to_device(matched), lm.D, k=k, n_cand=n_cand, eps=eps)[0]
+    rows, nearest = lm.target_rows_nearest(geo_tgt, images, n_cand)
+    return trilaterate(lm.rows_padded, rows, to_device(matched), lm.D, nearest, k=k, n_cand=n_cand, eps=eps)[0]
 
 
 def zoomout_map(img0: jax.Array, zo: ZoomOutInputs, schedule: tuple[int, int, int],
@@ -495,14 +541,14 @@ def zoomout_map(img0: jax.Array, zo: ZoomOutInputs, schedule: tuple[int, int, in
     return np.asarray(img, dtype=np.int64)[:n_vertices], np.asarray(C, dtype=np.float64)
 
 
-def dense_map(lm: Landmarks, tgt_rows: jax.Array, matched: np.ndarray, zo: ZoomOutInputs, *, k: int, n_cand: int,
-              eps: float, schedule: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+def dense_map(lm: Landmarks, geo_tgt, images: np.ndarray, matched: np.ndarray, zo: ZoomOutInputs, *, k: int,
+              n_cand: int, eps: float, schedule: tuple[int, int, int]) -> tuple[np.ndarray, np.ndarray]:
     """A dense map from matched landmarks: `trilaterated_map`, then `zoomout_map` (ZoomOut near each image).
 
     Returns:
       ``(dense [nv] int64, C [k_final, k_final] float64)``: the map and its functional map.
     """
-    img0 = trilaterated_map(lm, tgt_rows, matched, k=k, n_cand=n_cand, eps=eps)
+    img0 = trilaterated_map(lm, geo_tgt, images, matched, k=k, n_cand=n_cand, eps=eps)
     return zoomout_map(img0, zo, schedule, lm.rows.shape[1])
 
 

@@ -28,8 +28,8 @@ from ..stages.batch import (
     BUCKET,
     Candidates,
     PaddedPair,
+    assign_all,
     bucket_size,
-    hungarian_all,
     pad,
     pad_pair,
     refine_stage,
@@ -115,7 +115,8 @@ def build_coarse(level: Level, config: MatchConfig) -> tuple[Hypotheses, np.ndar
       ``(hypotheses, sign_scores)``: the hypotheses and L of every one of the 2^k patterns.
     """
     spec, cands = run_stages(level.pair, None, config.neighbor_cutoff(level.radius),
-                             config.spectral_options(n_candidates=config.n_hypotheses), config.greedy_options())
+                             config.spectral_options(n_candidates=config.n_hypotheses), config.greedy_options(),
+                             assign=lambda cost, p: assign_all(cost, p.mask_src, p.mask_tgt, config.assignment_solver))
     patterns, scores = np.asarray(spec.patterns), np.asarray(spec.scores, np.float64)
     return _hypotheses(level, cands, patterns, scores[patterns]), scores
 
@@ -162,7 +163,7 @@ def carry_to_fine(geo_src, geo_tgt, coarse: Level, fine: Level, hyp: Hypotheses,
     perm_c[:, : coarse.n] = hyp.perm
     C = fine_prediction_costs(S_fc, T_fc, perm_c, coarse.pair.mask_src, fine.pair.mask_tgt)
     p = fine.pair
-    perm0 = hungarian_all(C, p.mask_src, p.mask_tgt)
+    perm0 = assign_all(C, p.mask_src, p.mask_tgt, config.assignment_solver)
     cands = refine_stage(p.D_src, p.D_tgt, perm0, p.mask_src, p.mask_tgt,
                          neighbor_cutoff=config.neighbor_cutoff(fine.radius), **config.greedy_options()._asdict())
     return _hypotheses(fine, cands, hyp.pattern, hyp.sign_score)

@@ -98,7 +98,7 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         zo = zoomout_inputs(spec_src, spec_tgt, geo_tgt.mesh,
                             n_neighbors=opts.target_count(opts.zoomout_neighbors, n_tgt, n_src),
                             n_subsample=opts.zoomout_subsample, seed=seeds.subsample, dtype=dtype)
-        tri = each(lambda h: trilaterated_map(lm, lm.target_rows(geo_tgt, images[h]), matched[h],
+        tri = each(lambda h: trilaterated_map(lm, geo_tgt, images[h], matched[h],
                                               k=opts.trilateration_k, n_cand=n_cand, eps=opts.trilateration_eps * r),
                    matched)
         first = {h: (np.asarray(img, np.int64)[:nv], np.asarray(
