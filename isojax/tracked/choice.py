@@ -18,11 +18,46 @@ from ..config import ChoiceWeights, MatchConfig
 from ..geometry.laplacian import mean_curvature, wks, wks_energies
 from .dense import ZoomOutInputs, local_rigidity, spectral_residual, to_device
 
-__all__ = ["evidence", "weighted_median", "ChoiceReport", "choose"]
+__all__ = ["EvidenceContext", "evidence_context", "evidence", "weighted_median", "ChoiceReport", "choose"]
+
+
+class EvidenceContext(NamedTuple):
+    """What `evidence` needs of a pair besides the maps, computed once per pair (`evidence_context`): the scaled
+    vertices, the rigidity's probes and neighbourhoods, the eigenvalues, both shapes' log-WKS and mean curvature,
+    and the source's vertex areas."""
+
+    Vs: np.ndarray
+    Vt: np.ndarray
+    probe: np.ndarray
+    nbr_mask: np.ndarray
+    lam_s: np.ndarray
+    lam_t: np.ndarray
+    w_s: np.ndarray
+    w_t: np.ndarray
+    H_s: np.ndarray
+    H_t: np.ndarray
+    area: np.ndarray
+
+
+def evidence_context(geo_src, geo_tgt, spec_src, spec_tgt, landmark_rows: np.ndarray, radius: float,
+                     config: MatchConfig) -> EvidenceContext:
+    """The `EvidenceContext` of a pair (arguments as `evidence`)."""
+    opts = config.tracked
+    nv = geo_src.n_vertices
+    probe = np.sort(np.random.default_rng(config.seeds.probes).choice(nv, min(nv, opts.probes), replace=False))
+    k_final = opts.zoomout[1]
+    energies, sigma = wks_energies(spec_src, spec_tgt, opts.wks_energies)
+    return EvidenceContext(
+        Vs=geo_src.mesh.vertices / geo_src.diameter, Vt=geo_tgt.mesh.vertices / geo_tgt.diameter, probe=probe,
+        nbr_mask=landmark_rows[:, probe] < opts.rigidity_radius * radius,
+        lam_s=spec_src.evals[:k_final], lam_t=spec_tgt.evals[:k_final],
+        w_s=np.log(wks(spec_src, energies, sigma) + 1e-300), w_t=np.log(wks(spec_tgt, energies, sigma) + 1e-300),
+        H_s=mean_curvature(geo_src.mesh), H_t=mean_curvature(geo_tgt.mesh), area=spec_src.mass / spec_src.mass.sum())
 
 
 def evidence(geo_src, geo_tgt, spec_src, spec_tgt, landmark_rows: np.ndarray, zo: ZoomOutInputs, dense_maps,
-             functional_maps, radius: float, config: MatchConfig) -> list[dict]:
+             functional_maps, radius: float, config: MatchConfig,
+             context: EvidenceContext | None = None) -> list[dict]:
     """Per survivor: the dense-level terms the choice weighs (lower is better for each).
 
     Args:
@@ -33,32 +68,26 @@ def evidence(geo_src, geo_tgt, spec_src, spec_tgt, landmark_rows: np.ndarray, zo
         their ``[k, k]`` functional maps, one per survivor.
       radius: the coarse patch radius r.
       config: its ``tracked`` options and seed (`Seeds.probes`).
+      context: the pair's `evidence_context` when the caller keeps it (the method scores two sets of maps of one
+        pair); None: computed here.
     """
-    opts = config.tracked
-    nv = geo_src.n_vertices
-    Vs, Vt = geo_src.mesh.vertices / geo_src.diameter, geo_tgt.mesh.vertices / geo_tgt.diameter
-    probe = np.sort(np.random.default_rng(config.seeds.probes).choice(nv, min(nv, opts.probes), replace=False))
-    nbr_mask = landmark_rows[:, probe] < opts.rigidity_radius * radius
-    k_final = opts.zoomout[1]
-    lam_s, lam_t = spec_src.evals[:k_final], spec_tgt.evals[:k_final]
-    energies, sigma = wks_energies(spec_src, spec_tgt, opts.wks_energies)
-    w_s, w_t = np.log(wks(spec_src, energies, sigma) + 1e-300), np.log(wks(spec_tgt, energies, sigma) + 1e-300)
-    H_s, H_t = mean_curvature(geo_src.mesh), mean_curvature(geo_tgt.mesh)
-    area = spec_src.mass / spec_src.mass.sum()
+    c = context if context is not None else evidence_context(geo_src, geo_tgt, spec_src, spec_tgt, landmark_rows,
+                                                             radius, config)
     out = []
     for d, C in zip(dense_maps, functional_maps, strict=True):
-        rig = local_rigidity(Vs[probe], Vt[d[probe]], nbr_mask)
-        w_dis, H_dis = np.abs(w_s - w_t[d]).mean(axis=1), np.abs(H_s - H_t[d])
+        rig = local_rigidity(c.Vs[c.probe], c.Vt[d[c.probe]], c.nbr_mask)
+        w_dis, H_dis = np.abs(c.w_s - c.w_t[d]).mean(axis=1), np.abs(c.H_s - c.H_t[d])
         img = np.zeros(zo.phi_src.shape[0], dtype=np.int64)
         img[: len(d)] = d
-        comm = np.linalg.norm(lam_s[:, None] * C - C * lam_t[None, :]) / max(np.linalg.norm(C), 1e-300) / lam_s[-1]
+        comm = np.linalg.norm(c.lam_s[:, None] * C - C * c.lam_t[None, :]) / max(np.linalg.norm(C), 1e-300) \
+            / c.lam_s[-1]
         out.append(dict(
             spectral_residual=float(spectral_residual(zo.phi_src, zo.mass_src, zo.phi_tgt, to_device(img, np.int32),
-                                             k=opts.spectral_k)),
+                                                      k=config.tracked.spectral_k)),
             commutativity=float(comm),
             rigidity=float(np.mean(rig)), rigidity_median=float(np.median(rig)),
-            wks=float(area @ w_dis), wks_median=weighted_median(w_dis, area),
-            curvature=float(area @ H_dis), curvature_median=weighted_median(H_dis, area)))
+            wks=float(c.area @ w_dis), wks_median=weighted_median(w_dis, c.area),
+            curvature=float(c.area @ H_dis), curvature_median=weighted_median(H_dis, c.area)))
     return out
 
 

@@ -36,7 +36,7 @@ from ..result import MatchResult, TrackedDetails
 from ..stages.batch import pad_pair
 from ..stages.cost import isometry_measures
 from ..stages.signflip import sign_patterns
-from .choice import ChoiceReport, choose, evidence
+from .choice import ChoiceReport, choose, evidence, evidence_context
 from .dense import (
     candidate_count,
     fine_landmarks,
@@ -109,10 +109,14 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         with timer("zoomout"):
             maps.update(each(lambda h: zoomout_map(tri[h], zo, opts.zoomout, nv), [h for h in hs if h not in maps]))
 
+    context = []  # the pair's evidence context, computed on the first call of terms_of
+
     def terms_of(of: dict) -> dict:
         with timer("choice"):
+            if not context:
+                context.append(evidence_context(geo_src, geo_tgt, spec_src, spec_tgt, lm.rows, r, config))
             return dict(zip(of, evidence(geo_src, geo_tgt, spec_src, spec_tgt, lm.rows, zo, [m for m, _ in of.values()],
-                                         [C for _, C in of.values()], r, config), strict=True))
+                                         [C for _, C in of.values()], r, config, context[0]), strict=True))
 
     maps: dict = {}
     finish(matched if not early or opts.zoomout_all else ())
