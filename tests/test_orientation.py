@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 from isojax import MeshGeodesics, load_mesh, sample_bases
-from isojax.geometry.orientation import orientation_agreement, orientation_signs, tangent_directions, vertex_normals
+from isojax.geometry.orientation import (
+    neighbor_triples,
+    orientation_agreement,
+    orientation_signs,
+    tangent_directions,
+    vertex_normals,
+)
 
 
 def test_vertex_normals_point_outwards_whatever_the_winding(blob):
@@ -119,6 +125,8 @@ def test_orientation_agreement_equals_a_loop(blob, blob_setup):
     assert 0.3 < score < 1.0
     full = all_signs(S)
     assert score == pytest.approx(loop_orientation_agreement(full, full, perm, D, cut), rel=1e-12)
+    tri = neighbor_triples(D, cut)  # the source's signs computed once for several maps: the same score
+    assert orientation_agreement(S, S, perm, D, cut, tri, orientation_signs(S, *tri.T)) == score
 
 
 def test_orientation_skips_unmatched_bases(blob_setup):

@@ -141,7 +141,8 @@ def neighbor_triples(D: np.ndarray, cutoff: float) -> np.ndarray:
     return np.stack([a[keep], b[keep], c[keep]], axis=1).astype(np.int64)
 
 
-def orientation_agreement(frames_src: Frames, frames_tgt: Frames, perm, D_src, cutoff, triples=None) -> float:
+def orientation_agreement(frames_src: Frames, frames_tgt: Frames, perm, D_src, cutoff, triples=None,
+                          signs_src=None) -> float:
     """Fraction of local orientations the map keeps, over triples (a, b, c) with b, c base neighbors of a.
 
     A correct map keeps nearly all of them (near 1); a whole-body left/right flip is an orientation-reversing
@@ -154,6 +155,8 @@ def orientation_agreement(frames_src: Frames, frames_tgt: Frames, perm, D_src, c
       perm: ``[n]`` matched target base per source base, -1 for none.
       D_src: ``[n, n]`` normalised source base distances; cutoff: neighbor radius (2r).
       triples: `neighbor_triples` ``(D_src, cutoff)``, if already computed (several maps of one pair).
+      signs_src: ``orientation_signs(frames_src, *triples.T)``, if already computed (with ``triples``: the source's
+        side is the same for every map of a pair).
     """
     perm = np.asarray(perm)
     tri = neighbor_triples(D_src, cutoff) if triples is None else triples
@@ -162,7 +165,8 @@ def orientation_agreement(frames_src: Frames, frames_tgt: Frames, perm, D_src, c
     tri, img = tri[ok], img[ok]
     if len(tri) == 0:
         return float("nan")
-    s_s = orientation_signs(frames_src, tri[:, 0], tri[:, 1], tri[:, 2])
+    s_s = orientation_signs(frames_src, tri[:, 0], tri[:, 1], tri[:, 2]) if signs_src is None or triples is None \
+        else np.asarray(signs_src)[ok]
     s_t = orientation_signs(frames_tgt, img[:, 0], img[:, 1], img[:, 2])
     keep = (s_s != 0) & (s_t != 0)
     return float(np.mean(s_s[keep] == s_t[keep])) if keep.any() else float("nan")

@@ -22,7 +22,7 @@ import numpy as np
 
 from .._kernels import kernel
 from ..config import MatchConfig
-from ..geometry.orientation import neighbor_triples, orientation_agreement, tangent_directions
+from ..geometry.orientation import neighbor_triples, orientation_agreement, orientation_signs, tangent_directions
 from ..geometry.sampling import Bases, sample_fine
 from ..stages.batch import (
     BUCKET,
@@ -175,7 +175,8 @@ def orientation_of(geo_src, geo_tgt, level: Level, hyp: Hypotheses, config: Matc
     fs = tangent_directions(geo_src, level.b_src.base_idx, r)
     ft = tangent_directions(geo_tgt, level.b_tgt.base_idx, r)
     tri = neighbor_triples(level.D_src, cutoff)
-    return np.array([orientation_agreement(fs, ft, p, level.D_src, cutoff, tri) for p in hyp.perm])
+    signs = orientation_signs(fs, tri[:, 0], tri[:, 1], tri[:, 2])  # the source's side, the same for every map
+    return np.array([orientation_agreement(fs, ft, p, level.D_src, cutoff, tri, signs) for p in hyp.perm])
 
 
 def prune(level: Level, hyp: Hypotheses, orientation: np.ndarray, *, keep: int, min_orientation: float = 0.5,
