@@ -109,14 +109,13 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         with timer("zoomout"):
             maps.update(each(lambda h: zoomout_map(tri[h], zo, opts.zoomout, nv), [h for h in hs if h not in maps]))
 
-    context = []  # the pair's evidence context, computed on the first call of terms_of
+    with timer("choice"):  # what the evidence needs of the pair, for every set of maps scored below
+        context = evidence_context(geo_src, geo_tgt, spec_src, spec_tgt, lm.rows, r, config)
 
     def terms_of(of: dict) -> dict:
         with timer("choice"):
-            if not context:
-                context.append(evidence_context(geo_src, geo_tgt, spec_src, spec_tgt, lm.rows, r, config))
             return dict(zip(of, evidence(geo_src, geo_tgt, spec_src, spec_tgt, lm.rows, zo, [m for m, _ in of.values()],
-                                         [C for _, C in of.values()], r, config, context[0]), strict=True))
+                                         [C for _, C in of.values()], r, config, context), strict=True))
 
     maps: dict = {}
     finish(matched if not early or opts.zoomout_all else ())
