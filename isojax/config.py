@@ -256,7 +256,11 @@ class TrackedOptions:
       trilateration_k: landmarks per vertex in the trilateration; trilateration_eps: its weights' offset (r).
       candidate_factor: trilateration candidates: the target vertices within about this many fine radii.
       n_eigenpairs: Laplace-Beltrami eigenpairs of each shape.
-      zoomout: ZoomOut's schedule (k_init, k_final, step).
+      zoomout: ZoomOut's schedule (k_init, k_final, step). The default carries the map to 120 eigenfunctions in
+        steps of 10 (before: 80 in steps of 5; docs/results.md section 0, "ZoomOut to 120 eigenfunctions").
+      choice_eigenpairs: the eigenpairs the choice's evidence reads (the WKS, the functional maps' commutativity):
+        80, the spectra its weights were fitted with, whatever ZoomOut's schedule reads (at most ``zoomout``'s
+        k_final and ``n_eigenpairs``: `evidence_k`).
       zoomout_neighbors: target vertices (nearest in 3D) searched around each current image.
       zoomout_subsample: source vertices searched during ZoomOut's iterations (every vertex at the end).
       spectral_k: eigenfunctions of the spectral-residual evidence.
@@ -295,8 +299,9 @@ class TrackedOptions:
     trilateration_k: int = 12
     trilateration_eps: float = 0.2
     candidate_factor: float = 1.5
-    n_eigenpairs: int = 80
-    zoomout: tuple[int, int, int] = (10, 80, 5)
+    n_eigenpairs: int = 120
+    zoomout: tuple[int, int, int] = (10, 120, 10)
+    choice_eigenpairs: int = 80
     zoomout_neighbors: int = 128
     zoomout_subsample: int = 2000
     spectral_k: int = 40
@@ -320,6 +325,11 @@ class TrackedOptions:
         if k_final > self.n_eigenpairs or self.spectral_k > self.n_eigenpairs:
             raise ConfigError(f"tracked.zoomout={self.zoomout}, spectral_k={self.spectral_k}: need at most "
                               f"n_eigenpairs={self.n_eigenpairs} eigenfunctions; raise n_eigenpairs or lower them")
+
+    @property
+    def evidence_k(self) -> int:
+        """The eigenpairs the choice's evidence reads: ``choice_eigenpairs``, at most ZoomOut's k_final."""
+        return min(self.choice_eigenpairs, self.zoomout[1])
 
     def replace(self, **changes) -> TrackedOptions:
         """A copy with some fields changed (validated again)."""
@@ -347,7 +357,8 @@ _TRACKED_RULES = {
     "trilateration_k": _int(1, why="landmarks per vertex (default 12)"),
     "trilateration_eps": _real(0.0, lo_open=True, why="a distance in units of r (default 0.2)"),
     "candidate_factor": _real(0.0, lo_open=True, why="a multiple of the fine radius (default 1.5)"),
-    "n_eigenpairs": _int(2, why="Laplace-Beltrami eigenpairs (default 80)"),
+    "n_eigenpairs": _int(2, why="Laplace-Beltrami eigenpairs (default 120)"),
+    "choice_eigenpairs": _int(2, why="eigenpairs the choice's evidence reads (default 80)"),
     "zoomout": _schedule,
     "zoomout_neighbors": _int(1, why="target vertices searched per image (default 128)"),
     "zoomout_subsample": _int(1, why="source vertices searched during ZoomOut's iterations (default 2000)"),

@@ -62,6 +62,7 @@ BAD_TRACKED = {
     "trilateration_eps": [0.0, INF],
     "candidate_factor": [0.0, "1"],
     "n_eigenpairs": [1, 80.0],
+    "choice_eigenpairs": [1, 80.0, "80"],
     "zoomout": [(10, 80), (80, 10, 5), (0, 80, 5), (10, 80, 0), "10,80,5", (10.5, 80, 5)],
     "zoomout_neighbors": [0, 1.5],
     "zoomout_subsample": [0, None],

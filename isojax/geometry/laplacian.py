@@ -35,6 +35,10 @@ class Spectrum(NamedTuple):
     evecs: np.ndarray
     mass: np.ndarray
 
+    def first(self, k: int) -> Spectrum:
+        """The ``k`` smallest eigenpairs (all of them if there are fewer; views, not copies)."""
+        return self if k >= len(self.evals) else Spectrum(self.evals[:k], self.evecs[:, :k], self.mass)
+
 
 def cotangent_laplacian(V: np.ndarray, F: np.ndarray) -> sp.csr_matrix:
     """``[nv, nv]`` positive semi-definite cotangent stiffness matrix: W_ij = -(cot a_ij + cot b_ij) / 2 off the

@@ -45,12 +45,13 @@ def evidence_context(geo_src, geo_tgt, spec_src, spec_tgt, landmark_rows: np.nda
     opts = config.tracked
     nv = geo_src.n_vertices
     probe = np.sort(np.random.default_rng(config.seeds.probes).choice(nv, min(nv, opts.probes), replace=False))
-    k_final = opts.zoomout[1]
+    k = opts.evidence_k  # the WKS and the commutativity read the spectra the choice's weights were fitted with
+    spec_src, spec_tgt = spec_src.first(k), spec_tgt.first(k)
     energies, sigma = wks_energies(spec_src, spec_tgt, opts.wks_energies)
     return EvidenceContext(
         Vs=geo_src.mesh.vertices / geo_src.diameter, Vt=geo_tgt.mesh.vertices / geo_tgt.diameter, probe=probe,
         nbr_mask=landmark_rows[:, probe] < opts.rigidity_radius * radius,
-        lam_s=spec_src.evals[:k_final], lam_t=spec_tgt.evals[:k_final],
+        lam_s=spec_src.evals, lam_t=spec_tgt.evals,
         w_s=np.log(wks(spec_src, energies, sigma) + 1e-300), w_t=np.log(wks(spec_tgt, energies, sigma) + 1e-300),
         H_s=mean_curvature(geo_src.mesh), H_t=mean_curvature(geo_tgt.mesh), area=spec_src.mass / spec_src.mass.sum())
 
@@ -79,6 +80,8 @@ def evidence(geo_src, geo_tgt, spec_src, spec_tgt, landmark_rows: np.ndarray, zo
         w_dis, H_dis = np.abs(c.w_s - c.w_t[d]).mean(axis=1), np.abs(c.H_s - c.H_t[d])
         img = np.zeros(zo.phi_src.shape[0], dtype=np.int64)
         img[: len(d)] = d
+        k = len(c.lam_s)
+        C = np.asarray(C)[:k, :k]  # a functional map of more eigenfunctions: its block of the evidence's
         comm = np.linalg.norm(c.lam_s[:, None] * C - C * c.lam_t[None, :]) / max(np.linalg.norm(C), 1e-300) \
             / c.lam_s[-1]
         out.append(dict(

@@ -102,7 +102,7 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
                                               k=opts.trilateration_k, n_cand=n_cand, eps=opts.trilateration_eps * r),
                    matched)
         first = {h: (np.asarray(img, np.int64)[:nv], np.asarray(
-            map_of(zo.phi_src, zo.mass_src, zo.phi_tgt, img, k=opts.zoomout[1]), np.float64))
+            map_of(zo.phi_src, zo.mass_src, zo.phi_tgt, img, k=opts.evidence_k), np.float64))
             for h, img in tri.items()} if early else {}
 
     def finish(hs) -> None:  # ZoomOut near each image, for the survivors in hs not finished yet
