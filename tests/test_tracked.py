@@ -101,6 +101,43 @@ def test_zoomout_finishes_the_best_few_on_their_trilaterated_maps(demo, demo_res
     assert one.choice["margin"] == pytest.approx(sorted(scores.values())[1] - sorted(scores.values())[0])
 
 
+def test_the_choices_evidence_reads_only_the_eigenpairs_its_weights_were_fitted_with(demo):
+    # ZoomOut reads n_eigenpairs (120) but the choice's WKS and commutativity read the first choice_eigenpairs (80):
+    # eigenpairs past them, and a functional map's entries past them, change no term; one below them does.
+    from isojax.geometry.laplacian import Spectrum, spectrum
+    from isojax.tracked.choice import evidence
+    from isojax.tracked.dense import zoomout_inputs
+
+    src, tgt = demo
+    geo_s, geo_t = isojax.MeshGeodesics(src), isojax.MeshGeodesics(tgt)
+    config = isojax.MatchConfig()
+    k, K = config.tracked.evidence_k, config.tracked.n_eigenpairs
+    assert (k, K) == (80, 120)
+    ss, st = spectrum(src, K), spectrum(tgt, K)
+    rng = np.random.default_rng(0)
+
+    def changed(s: Spectrum, cols) -> Spectrum:
+        lam, phi = s.evals.copy(), s.evecs.copy()
+        lam[cols] *= 1.7
+        phi[:, cols] = rng.standard_normal((len(phi), len(lam[cols])))
+        return Spectrum(lam, phi, s.mass)
+
+    rows = geo_s.rows(np.arange(0, src.n_vertices, 97)) / geo_s.diameter
+    zo = zoomout_inputs(ss, st, tgt, n_neighbors=16, n_subsample=200, seed=0, dtype=np.float32)
+    d = rng.integers(0, tgt.n_vertices, src.n_vertices)
+    C = rng.standard_normal((K, K))
+    C_past = C.copy()
+    C_past[k:, :], C_past[:, k:] = 7.0, -3.0
+
+    def terms(s_src, s_tgt, C_):
+        return evidence(geo_s, geo_t, s_src, s_tgt, rows, zo, [d], [C_], 0.1, config)[0]
+
+    base = terms(ss, st, C)
+    assert terms(changed(ss, slice(k, K)), changed(st, slice(k, K)), C_past) == base
+    below = terms(changed(ss, slice(k - 1, k)), st, C)
+    assert below["wks"] != base["wks"] and below["commutativity"] != base["commutativity"]
+
+
 def test_the_choice_uses_no_ground_truth(demo, demo_result):
     # A ground truth permuted at random (a wrong one) scores differently but changes nothing in the map.
     n = demo[0].n_vertices
