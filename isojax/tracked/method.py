@@ -41,6 +41,7 @@ from .dense import (
     candidate_count,
     fine_landmarks,
     map_of,
+    mesh_neighborhoods,
     refine_images,
     snap_exact,
     trilaterated_map,
@@ -87,20 +88,22 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         images = each(lambda h: refine_images(geo_tgt, lm, fine.b_tgt.base_idx[np.maximum(fine_hyp.perm[h], 0)],
                                               matched[h], rounds=opts.refine_rounds, scale=opts.refine_scale * r,
                                               n_cand=n_refine), matched)
-    with timer("spectra"):  # what is left of solving them (all of it without a helper)
-        spec_src, spec_tgt = spectra()
     # early: a first choice on the trilaterated maps picks the contenders ZoomOut finishes
     nv, early = geo_src.n_vertices, opts.zoomout_top < len(survivors) or (
         opts.zoomout_gap is not None and len(survivors) > 1)
-    with timer("dense"):  # trilateration from the refined matches
+    n_nb = opts.target_count(opts.zoomout_neighbors, n_tgt, n_src)
+    with timer("dense"):  # trilateration from the refined matches, and what else needs no spectra
         n_cand = candidate_count(lm.rows, fine.radius, geo_tgt.n_vertices, geo_src.n_vertices,
                                  factor=opts.candidate_factor)
-        zo = zoomout_inputs(spec_src, spec_tgt, geo_tgt.mesh,
-                            n_neighbors=opts.target_count(opts.zoomout_neighbors, n_tgt, n_src),
-                            n_subsample=opts.zoomout_subsample, seed=seeds.subsample, dtype=dtype)
         tri = each(lambda h: trilaterated_map(lm, geo_tgt, images[h], matched[h],
                                               k=opts.trilateration_k, n_cand=n_cand, eps=opts.trilateration_eps * r),
                    matched)
+        mesh_neighborhoods(geo_tgt.mesh, n_nb)  # remembered for zoomout_inputs
+    with timer("spectra"):  # what is left of solving them (all of it without a helper)
+        spec_src, spec_tgt = spectra()
+    with timer("dense"):
+        zo = zoomout_inputs(spec_src, spec_tgt, geo_tgt.mesh, n_neighbors=n_nb,
+                            n_subsample=opts.zoomout_subsample, seed=seeds.subsample, dtype=dtype)
         first = {h: (np.asarray(img, np.int64)[:nv], np.asarray(
             map_of(zo.phi_src, zo.mass_src, zo.phi_tgt, img, k=opts.evidence_k), np.float64))
             for h, img in tri.items()} if early else {}
