@@ -261,7 +261,14 @@ class TrackedOptions:
       choice_eigenpairs: the eigenpairs the choice's evidence reads (the WKS, the functional maps' commutativity):
         80, the spectra its weights were fitted with, whatever ZoomOut's schedule reads (at most ``zoomout``'s
         k_final and ``n_eigenpairs``: `evidence_k`).
-      zoomout_neighbors: target vertices (nearest in 3D) searched around each current image.
+      zoomout_neighbors: target vertices (nearest in 3D) searched around each current image, for a source of at most
+        ``zoomout_reference`` vertices; a finer source's count grows with it, n_source / zoomout_reference times, so
+        that the neighbourhoods cover the same part of the surface as at that resolution (the count is then scaled
+        by n_target / n_source as the others are: `zoomout_neighbor_count`).
+      zoomout_reference: the resolution ``zoomout_neighbors`` is given at (5000 vertices: FAUST's and TOSCA's remeshed
+        5K shapes, on which it was set). With a fixed 128 a 16K or 28K mesh searched 1% or less of its surface around
+        each image, too little to undo the trilaterated map's errors (docs/results.md section 0, "ZoomOut's
+        neighbourhoods on finer meshes").
       zoomout_subsample: source vertices searched during ZoomOut's iterations (every vertex at the end).
       spectral_k: eigenfunctions of the spectral-residual evidence.
       rigidity_radius: neighbourhood radius of the local-rigidity evidence (r); probes: vertices it is measured at.
@@ -303,6 +310,7 @@ class TrackedOptions:
     zoomout: tuple[int, int, int] = (10, 120, 10)
     choice_eigenpairs: int = 80
     zoomout_neighbors: int = 128
+    zoomout_reference: int = 5000
     zoomout_subsample: int = 2000
     spectral_k: int = 40
     rigidity_radius: float = 1.0
@@ -335,6 +343,12 @@ class TrackedOptions:
         """A copy with some fields changed (validated again)."""
         return dataclasses.replace(self, **changes)
 
+    def zoomout_neighbor_count(self, n_target: int, n_source: int) -> int:
+        """ZoomOut's target neighbourhood size for a pair: ``zoomout_neighbors`` times
+        ``max(n_source, zoomout_reference) / zoomout_reference``, then `target_count` (times n_target / n_source);
+        together ``zoomout_neighbors * n_target / min(n_source, zoomout_reference)``, at most ``n_target``."""
+        return self.target_count(self.zoomout_neighbors, n_target, min(n_source, self.zoomout_reference))
+
     @staticmethod
     def target_count(count: int, n_target: int, n_source: int, *, step: int = 8) -> int:
         """A count of target vertices given at the source's resolution (``refine_candidates``,
@@ -361,6 +375,7 @@ _TRACKED_RULES = {
     "choice_eigenpairs": _int(2, why="eigenpairs the choice's evidence reads (default 80)"),
     "zoomout": _schedule,
     "zoomout_neighbors": _int(1, why="target vertices searched per image (default 128)"),
+    "zoomout_reference": _int(1, why="the source resolution zoomout_neighbors is given at (default 5000)"),
     "zoomout_subsample": _int(1, why="source vertices searched during ZoomOut's iterations (default 2000)"),
     "spectral_k": _int(1, why="eigenfunctions of the spectral residual (default 40)"),
     "rigidity_radius": _real(0.0, lo_open=True, why="a distance in units of r (default 1)"),

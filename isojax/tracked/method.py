@@ -91,7 +91,7 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
     # early: a first choice on the trilaterated maps picks the contenders ZoomOut finishes
     nv, early = geo_src.n_vertices, opts.zoomout_top < len(survivors) or (
         opts.zoomout_gap is not None and len(survivors) > 1)
-    n_nb = opts.target_count(opts.zoomout_neighbors, n_tgt, n_src)
+    n_nb = opts.zoomout_neighbor_count(n_tgt, n_src)
     with timer("dense"):  # trilateration from the refined matches, and what else needs no spectra
         n_cand = candidate_count(lm.rows, fine.radius, geo_tgt.n_vertices, geo_src.n_vertices,
                                  factor=opts.candidate_factor)
