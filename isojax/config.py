@@ -261,14 +261,15 @@ class TrackedOptions:
       choice_eigenpairs: the eigenpairs the choice's evidence reads (the WKS, the functional maps' commutativity):
         80, the spectra its weights were fitted with, whatever ZoomOut's schedule reads (at most ``zoomout``'s
         k_final and ``n_eigenpairs``: `evidence_k`).
-      zoomout_neighbors: target vertices (nearest in 3D) searched around each current image, for a source of at most
-        ``zoomout_reference`` vertices; a finer source's count grows with it, n_source / zoomout_reference times, so
-        that the neighbourhoods cover the same part of the surface as at that resolution (the count is then scaled
-        by n_target / n_source as the others are: `zoomout_neighbor_count`).
-      zoomout_reference: the resolution ``zoomout_neighbors`` is given at (5000 vertices: FAUST's and TOSCA's remeshed
-        5K shapes, on which it was set). With a fixed 128 a 16K or 28K mesh searched 1% or less of its surface around
-        each image, too little to undo the trilaterated map's errors (docs/results.md section 0, "ZoomOut's
-        neighbourhoods on finer meshes").
+      zoomout_neighbors: target vertices (nearest in 3D) searched around each current image (scaled by n_target /
+        n_source as the other target counts are; with ``zoomout_reference``, also grown with a fine source:
+        `zoomout_neighbor_count`).
+      zoomout_reference: None (the default), or a source resolution ``zoomout_neighbors`` is given at: a source finer
+        than it searches n_source / zoomout_reference times as many target vertices, so that the neighbourhoods
+        cover the same part of the surface as at that resolution. Tried at 5000 (docs/results.md section 0,
+        "ZoomOut's neighbourhoods on finer meshes"): the dense error of the 16K-28K datasets fell (jump 0.0263 ->
+        0.0231, TOSCA high-resolution 0.0258 -> 0.0204), but one run of the 144 was confused (by a margin of 0.013),
+        so it is not the default.
       zoomout_subsample: source vertices searched during ZoomOut's iterations (every vertex at the end).
       spectral_k: eigenfunctions of the spectral-residual evidence.
       rigidity_radius: neighbourhood radius of the local-rigidity evidence (r); probes: vertices it is measured at.
@@ -310,7 +311,7 @@ class TrackedOptions:
     zoomout: tuple[int, int, int] = (10, 120, 10)
     choice_eigenpairs: int = 80
     zoomout_neighbors: int = 128
-    zoomout_reference: int = 5000
+    zoomout_reference: int | None = None
     zoomout_subsample: int = 2000
     spectral_k: int = 40
     rigidity_radius: float = 1.0
@@ -344,10 +345,11 @@ class TrackedOptions:
         return dataclasses.replace(self, **changes)
 
     def zoomout_neighbor_count(self, n_target: int, n_source: int) -> int:
-        """ZoomOut's target neighbourhood size for a pair: ``zoomout_neighbors`` times
-        ``max(n_source, zoomout_reference) / zoomout_reference``, then `target_count` (times n_target / n_source);
-        together ``zoomout_neighbors * n_target / min(n_source, zoomout_reference)``, at most ``n_target``."""
-        return self.target_count(self.zoomout_neighbors, n_target, min(n_source, self.zoomout_reference))
+        """ZoomOut's target neighbourhood size for a pair: ``zoomout_neighbors`` times n_target / n_source
+        (`target_count`); with a ``zoomout_reference``, times n_target / min(n_source, zoomout_reference) instead
+        (a finer source's neighbourhoods grow with it). At most ``n_target``."""
+        ref = n_source if self.zoomout_reference is None else min(n_source, self.zoomout_reference)
+        return self.target_count(self.zoomout_neighbors, n_target, ref)
 
     @staticmethod
     def target_count(count: int, n_target: int, n_source: int, *, step: int = 8) -> int:
@@ -375,7 +377,7 @@ _TRACKED_RULES = {
     "choice_eigenpairs": _int(2, why="eigenpairs the choice's evidence reads (default 80)"),
     "zoomout": _schedule,
     "zoomout_neighbors": _int(1, why="target vertices searched per image (default 128)"),
-    "zoomout_reference": _int(1, why="the source resolution zoomout_neighbors is given at (default 5000)"),
+    "zoomout_reference": _int(1, optional=True, why="a source resolution in vertices, or None (the default)"),
     "zoomout_subsample": _int(1, why="source vertices searched during ZoomOut's iterations (default 2000)"),
     "spectral_k": _int(1, why="eigenfunctions of the spectral residual (default 40)"),
     "rigidity_radius": _real(0.0, lo_open=True, why="a distance in units of r (default 1)"),

@@ -65,7 +65,7 @@ BAD_TRACKED = {
     "choice_eigenpairs": [1, 80.0, "80"],
     "zoomout": [(10, 80), (80, 10, 5), (0, 80, 5), (10, 80, 0), "10,80,5", (10.5, 80, 5)],
     "zoomout_neighbors": [0, 1.5],
-    "zoomout_reference": [0, 2.5, "5000"],
+    "zoomout_reference": [0, 2.5, "5000", INF],
     "zoomout_subsample": [0, None],
     "spectral_k": [0, 40.0],
     "rigidity_radius": [0.0, NAN],
@@ -192,10 +192,13 @@ def test_target_counts_cover_the_same_part_of_the_surface():
     # a count of target vertices follows the target's resolution against the source's
     assert t.target_count(512, 5000, 5000) == 512 and t.target_count(512, 10000, 5000) == 1024
     assert t.target_count(128, 3000, 5000) == 80 and t.target_count(128, 60, 5000) == 8
-    # ZoomOut's neighbourhoods are given at 5000 source vertices: coarser sources keep the count, finer ones grow it
-    assert t.zoomout_neighbor_count(5000, 5000) == t.zoomout_neighbor_count(3600, 3600) == 128
-    assert t.zoomout_neighbor_count(20000, 5000) == 512 and t.zoomout_neighbor_count(3000, 5000) == 80
-    assert t.zoomout_neighbor_count(15830, 15830) == 408 and t.zoomout_neighbor_count(27894, 27894) == 712
-    assert t.zoomout_neighbor_count(5000, 20000) == 128  # a fine source against a coarse target: as at 5K
-    assert t.replace(zoomout_reference=10**9).zoomout_neighbor_count(15830, 15830) == 128
+    # ZoomOut's neighbourhoods: by default as the other counts; given at a reference resolution, coarser sources keep
+    # the count and finer ones grow it
+    assert t.zoomout_neighbor_count(15830, 15830) == t.zoomout_neighbor_count(5000, 5000) == 128
+    assert t.zoomout_neighbor_count(20000, 5000) == 512 and t.zoomout_neighbor_count(5000, 20000) == 32
+    r = t.replace(zoomout_reference=5000)
+    assert r.zoomout_neighbor_count(5000, 5000) == r.zoomout_neighbor_count(3600, 3600) == 128
+    assert r.zoomout_neighbor_count(20000, 5000) == 512 and r.zoomout_neighbor_count(3000, 5000) == 80
+    assert r.zoomout_neighbor_count(15830, 15830) == 408 and r.zoomout_neighbor_count(27894, 27894) == 712
+    assert r.zoomout_neighbor_count(5000, 20000) == 128  # a fine source against a coarse target: as at 5K
     assert t.zoomout_neighbor_count(100, 100) == 100  # never more than the target has
