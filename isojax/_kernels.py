@@ -42,15 +42,22 @@ def folder() -> Path | None:
 @functools.cache
 def _digest() -> str:
     """isojax's sources, JAX's and optax's versions (optax's Hungarian is traced into the assignment), the platform
-    and the default float: what a traced program depends on."""
-    import optax
+    and the default float: what a traced program depends on. optax's version is read from its installed metadata:
+    importing optax for it took 0.07-0.15 s of every cold start, and most calls never use it."""
+    from importlib.metadata import PackageNotFoundError, version
 
+    try:
+        optax_version = version("optax")
+    except PackageNotFoundError:  # not installed as a distribution (e.g. on the path by hand): ask the module
+        import optax
+
+        optax_version = optax.__version__
     h = hashlib.sha256()
     root = Path(__file__).resolve().parent
     for p in sorted(root.rglob("*.py")):
         h.update(str(p.relative_to(root)).encode())
         h.update(p.read_bytes())
-    h.update(f"{jax.__version__}/{optax.__version__}/{jax.default_backend()}/{jax.numpy.zeros(()).dtype}".encode())
+    h.update(f"{jax.__version__}/{optax_version}/{jax.default_backend()}/{jax.numpy.zeros(()).dtype}".encode())
     return h.hexdigest()
 
 

@@ -270,6 +270,11 @@ class TrackedOptions:
         "ZoomOut's neighbourhoods on finer meshes"): the dense error of the 16K-28K datasets fell (jump 0.0263 ->
         0.0231, TOSCA high-resolution 0.0258 -> 0.0204), but one run of the 144 was confused (by a margin of 0.013),
         so it is not the default.
+      winner_reference: None, or a source resolution at which the choice's WINNER is finished again: after the
+        choice (made on the maps of ``zoomout_reference``'s neighbourhoods), where a source finer than this gives
+        larger neighbourhoods (`winner_neighbor_count`), the winner's trilaterated map is finished by ZoomOut once
+        more with them. The choice and its evidence are those of the first maps; only the winner's dense map is
+        finer.
       zoomout_subsample: source vertices searched during ZoomOut's iterations (every vertex at the end).
       spectral_k: eigenfunctions of the spectral-residual evidence.
       rigidity_radius: neighbourhood radius of the local-rigidity evidence (r); probes: vertices it is measured at.
@@ -312,6 +317,7 @@ class TrackedOptions:
     choice_eigenpairs: int = 80
     zoomout_neighbors: int = 128
     zoomout_reference: int | None = None
+    winner_reference: int | None = 5000
     zoomout_subsample: int = 2000
     spectral_k: int = 40
     rigidity_radius: float = 1.0
@@ -348,7 +354,16 @@ class TrackedOptions:
         """ZoomOut's target neighbourhood size for a pair: ``zoomout_neighbors`` times n_target / n_source
         (`target_count`); with a ``zoomout_reference``, times n_target / min(n_source, zoomout_reference) instead
         (a finer source's neighbourhoods grow with it). At most ``n_target``."""
-        ref = n_source if self.zoomout_reference is None else min(n_source, self.zoomout_reference)
+        return self._neighbor_count(self.zoomout_reference, n_target, n_source)
+
+    def winner_neighbor_count(self, n_target: int, n_source: int) -> int:
+        """The neighbourhood size the winner is finished with (``winner_reference``): at least
+        `zoomout_neighbor_count` (the same where the winner needs no second ZoomOut)."""
+        return max(self._neighbor_count(self.winner_reference, n_target, n_source),
+                   self.zoomout_neighbor_count(n_target, n_source))
+
+    def _neighbor_count(self, reference: int | None, n_target: int, n_source: int) -> int:
+        ref = n_source if reference is None else min(n_source, reference)
         return self.target_count(self.zoomout_neighbors, n_target, ref)
 
     @staticmethod
@@ -378,6 +393,7 @@ _TRACKED_RULES = {
     "zoomout": _schedule,
     "zoomout_neighbors": _int(1, why="target vertices searched per image (default 128)"),
     "zoomout_reference": _int(1, optional=True, why="a source resolution in vertices, or None (the default)"),
+    "winner_reference": _int(1, optional=True, why="a source resolution in vertices, or None"),
     "zoomout_subsample": _int(1, why="source vertices searched during ZoomOut's iterations (default 2000)"),
     "spectral_k": _int(1, why="eigenfunctions of the spectral residual (default 40)"),
     "rigidity_radius": _real(0.0, lo_open=True, why="a distance in units of r (default 1)"),

@@ -138,6 +138,25 @@ def test_the_choices_evidence_reads_only_the_eigenpairs_its_weights_were_fitted_
     assert below["wks"] != base["wks"] and below["commutativity"] != base["commutativity"]
 
 
+def test_the_winner_is_finished_again_in_wider_neighbourhoods_after_the_choice(demo, demo_result):
+    # winner_reference below the source's resolution: the choice is made on the maps of the usual neighbourhoods (its
+    # report and the losers' maps unchanged), and only the winner's dense map is ZoomOut's in wider ones.
+    base = demo_result.tracked
+    n = demo[0].n_vertices
+    opts = isojax.TrackedOptions(winner_reference=n // 2)
+    assert opts.winner_neighbor_count(n, n) == 2 * opts.zoomout_neighbor_count(n, n) == 256
+    wide = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=opts), ground_truth="identity")
+    assert wide.tracked.choice == base.choice
+    w = base.choice["winner"]
+    for h, m in base.survivor_maps.items():
+        assert np.array_equal(wide.tracked.survivor_maps[h], m) == (h != w)
+    np.testing.assert_array_equal(wide.dense_map, wide.tracked.survivor_maps[w])
+    assert wide.ground_truth["dense_mean"] < 0.02
+    # at or above the source's resolution nothing changes
+    same = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(winner_reference=n)))
+    np.testing.assert_array_equal(same.dense_map, demo_result.dense_map)
+
+
 def test_the_choice_uses_no_ground_truth(demo, demo_result):
     # A ground truth permuted at random (a wrong one) scores differently but changes nothing in the map.
     n = demo[0].n_vertices

@@ -37,8 +37,8 @@ __all__ = ["VERTEX_BUCKET", "vertex_bucket", "RefineResult", "anchor_weights", "
            "exact_votes", "exact_dense", "nearest_columns", "candidate_count", "target_neighborhoods",
            "mesh_neighborhoods",
            "zoomout_local", "functional_map", "map_of", "spectral_residual", "local_rigidity", "Landmarks",
-           "fine_landmarks", "refine_images", "ZoomOutInputs", "zoomout_inputs", "trilaterated_map", "zoomout_map",
-           "dense_map", "snap_exact"]
+           "fine_landmarks", "refine_images", "ZoomOutInputs", "zoomout_inputs", "widened", "trilaterated_map",
+           "zoomout_map", "dense_map", "snap_exact"]
 
 #: Vertex counts are padded to a multiple of this for the dense kernels (FAUST's 4998-5003 vertices share one size).
 VERTEX_BUCKET = 512
@@ -512,6 +512,12 @@ def zoomout_inputs(spec_src, spec_tgt, mesh_tgt, *, n_neighbors: int, n_subsampl
         phi_tgt=to_device(pad(spec_tgt.evecs, (Vt, spec_tgt.evecs.shape[1]), dtype)),
         neighbors=to_device(pad(nb, (Vt, nb.shape[1]))),
         subsample=to_device(pad(sub, (min(n_subsample, Vs),), fill=int(sub[0]))))
+
+
+def widened(zo: ZoomOutInputs, mesh_tgt, n_neighbors: int) -> ZoomOutInputs:
+    """``zo`` with the target mesh's ``n_neighbors``-vertex neighbourhoods (`mesh_neighborhoods`), padded alike."""
+    nb = mesh_neighborhoods(mesh_tgt, n_neighbors)
+    return zo._replace(neighbors=to_device(pad(nb, (zo.phi_tgt.shape[0], nb.shape[1]))))
 
 
 def trilaterated_map(lm: Landmarks, geo_tgt, images: np.ndarray, matched: np.ndarray, *, k: int, n_cand: int,

@@ -45,6 +45,7 @@ from .dense import (
     refine_images,
     snap_exact,
     trilaterated_map,
+    widened,
     zoomout_inputs,
     zoomout_map,
 )
@@ -91,14 +92,15 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
     # early: a first choice on the trilaterated maps picks the contenders ZoomOut finishes
     nv, early = geo_src.n_vertices, opts.zoomout_top < len(survivors) or (
         opts.zoomout_gap is not None and len(survivors) > 1)
-    n_nb = opts.zoomout_neighbor_count(n_tgt, n_src)
+    n_nb, n_wide = opts.zoomout_neighbor_count(n_tgt, n_src), opts.winner_neighbor_count(n_tgt, n_src)
     with timer("dense"):  # trilateration from the refined matches, and what else needs no spectra
         n_cand = candidate_count(lm.rows, fine.radius, geo_tgt.n_vertices, geo_src.n_vertices,
                                  factor=opts.candidate_factor)
         tri = each(lambda h: trilaterated_map(lm, geo_tgt, images[h], matched[h],
                                               k=opts.trilateration_k, n_cand=n_cand, eps=opts.trilateration_eps * r),
                    matched)
-        mesh_neighborhoods(geo_tgt.mesh, n_nb)  # remembered for zoomout_inputs
+        for n in {n_nb, n_wide}:
+            mesh_neighborhoods(geo_tgt.mesh, n)  # remembered for zoomout_inputs and widened
     with timer("spectra"):  # what is left of solving them (all of it without a helper)
         spec_src, spec_tgt = spectra()
     with timer("dense"):
@@ -144,6 +146,9 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         trilateration_terms=None if first_choice is None else first_choice.terms,
         zoomout_terms=finished if early and opts.zoomout_all else None)
     maps = {h: maps.get(h, first.get(h)) for h in matched}  # a survivor that lost keeps its trilaterated map
+    if n_wide > n_nb:  # the winner finished once more, in wider neighbourhoods (winner_reference)
+        with timer("zoomout"):
+            maps[report.winner] = zoomout_map(tri[report.winner], widened(zo, geo_tgt.mesh, n_wide), opts.zoomout, nv)
     dense, exact = maps[report.winner][0], False
     if opts.exact_isometry:
         with timer("exact"):  # an exact isometry (e.g. a relabelled copy) is detected and the map snapped to it
