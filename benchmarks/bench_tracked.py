@@ -8,6 +8,8 @@ first pass spent compiling are printed; then each pair is timed from its files (
 reused). Medians per group (12 FAUST 5K pairs, 3 jump 16K pairs), the default method's median per stage, and the
 peak resident memory of this process and of its helper process (`isojax.geometry.helper`) at the end.
 ``--config``: TrackedOptions for the default method as JSON (to time a variant beside the same paper runs).
+``--against``: a second variant's TrackedOptions, timed right after the first on each pair (before/after in one run:
+``--against '{"winner_reference": null}'``); ``--faust 0`` times the jump pairs only.
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ def main(argv=None) -> int:
     ap.add_argument("--config", default="{}", help="TrackedOptions of the default method, as JSON")
     ap.add_argument("--no-zoomout", action="store_true", help="leave pyFM's ZoomOut out")
     ap.add_argument("--faust", type=int, default=len(FAUST_PAIRS), help="how many FAUST pairs (default 12)")
+    ap.add_argument("--against", default=None, help="TrackedOptions of a second default-method variant (JSON), timed "
+                    "on the same pairs right after the first: its seconds and the ratio are printed beside")
     args = ap.parse_args(argv)
     if not DATA.is_dir():
         print(f"{DATA} not found: this benchmark needs the shared data set", file=sys.stderr)
@@ -50,16 +54,25 @@ def main(argv=None) -> int:
     from isojax.eval.peers import run_peer
 
     default, paper = isojax.MatchConfig(tracked=json.loads(args.config)), isojax.MatchConfig.paper()
-    print(f"default method: tracked={json.dumps(json.loads(args.config))}")
-    print("| pair | vertices | default (s) | paper (s) | ZoomOut +orient (s) | default / paper | default / ZoomOut |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    against = None if args.against is None else isojax.MatchConfig(tracked=json.loads(args.against))
+    print(f"default method: tracked={json.dumps(json.loads(args.config))}"
+          + ("" if against is None else f"; against: tracked={json.dumps(json.loads(args.against))}"))
+    extra = ("", "") if against is None else (" against (s) | default / against |", "---:|---:|")
+    print(f"| pair | vertices | default (s) | paper (s) | ZoomOut +orient (s) | default / paper | default / ZoomOut |"
+          f"{extra[0]}")
+    print(f"|---|---:|---:|---:|---:|---:|---:|{extra[1]}")
     for label, (folder, pattern, pairs) in GROUPS.items():
         pairs = pairs[: args.faust] if label.startswith("FAUST") else pairs
+        if not pairs:
+            continue
         paths = [tuple(folder / pattern.format(k) for k in p) for p in pairs]
-        compiled = sum(isojax.match(a, b, c).timings.get("compile", 0.0) for a, b in paths for c in (default, paper))
-        totals, stages = [], {}
+        configs = (default, paper) if against is None else (default, paper, against)
+        compiled = sum(isojax.match(a, b, c).timings.get("compile", 0.0) for a, b in paths for c in configs)
+        totals, stages, versus = [], {}, []
         for a, b in paths:
             t_def, r = timed(lambda a=a, b=b: isojax.match(a, b, default))
+            if against is not None:
+                versus.append(timed(lambda a=a, b=b: isojax.match(a, b, against))[0])
             t_pap, _ = timed(lambda a=a, b=b: isojax.match(a, b, paper))
             for k, v in r.timings.items():
                 stages.setdefault(k, []).append(v)
@@ -73,10 +86,12 @@ def main(argv=None) -> int:
                 t_zo, _ = timed(lambda ms=ms, mt=mt, bs=bs, bt=bt, rows=rows: run_peer(
                     "zoomout-orient", mesh_src=ms, mesh_tgt=mt, base_idx_src=bs, base_idx_tgt=bt, tgt_rows=rows))
             totals.append((t_def, t_pap, t_zo))
+            vs = "" if against is None else f" {versus[-1]:.2f} | {t_def / versus[-1]:.2f}x |"
             print(f"| {label}: {a.name} -> {b.name} | {r.dense_map.shape[0]:,} | {t_def:.2f} | {t_pap:.2f} | "
-                  f"{t_zo:.2f} | {t_def / t_pap:.1f}x | {t_def / t_zo:.2f}x |", flush=True)
+                  f"{t_zo:.2f} | {t_def / t_pap:.1f}x | {t_def / t_zo:.2f}x |{vs}", flush=True)
         d, p, z = np.median(np.array(totals), axis=0)
-        print(f"| {label}: median of {len(paths)} | | {d:.2f} | {p:.2f} | {z:.2f} | {d / p:.1f}x | {d / z:.2f}x |")
+        vs = "" if against is None else f" {np.median(versus):.2f} | {d / np.median(versus):.2f}x |"
+        print(f"| {label}: median of {len(paths)} | | {d:.2f} | {p:.2f} | {z:.2f} | {d / p:.1f}x | {d / z:.2f}x |{vs}")
         med = {k: round(float(np.median(v)), 3) for k, v in stages.items() if np.median(v) >= 0.01}
         print(f"|   default method's median stages: {med}; the first pass compiled {compiled:.1f} s | | | | | | |",
               flush=True)

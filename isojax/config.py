@@ -270,11 +270,13 @@ class TrackedOptions:
         "ZoomOut's neighbourhoods on finer meshes"): the dense error of the 16K-28K datasets fell (jump 0.0263 ->
         0.0231, TOSCA high-resolution 0.0258 -> 0.0204), but one run of the 144 was confused (by a margin of 0.013),
         so it is not the default.
-      winner_reference: None, or a source resolution at which the choice's WINNER is finished again: after the
-        choice (made on the maps of ``zoomout_reference``'s neighbourhoods), where a source finer than this gives
-        larger neighbourhoods (`winner_neighbor_count`), the winner's trilaterated map is finished by ZoomOut once
-        more with them. The choice and its evidence are those of the first maps; only the winner's dense map is
-        finer.
+      winner_reference: a source resolution (default 5000, where ``zoomout_neighbors`` was given), or None: after
+        the choice (made on the maps of the usual neighbourhoods), a source finer than this has the winner's
+        trilaterated map finished by ZoomOut once more in neighbourhoods grown as ``zoomout_reference`` would grow
+        them (`winner_neighbor_count`; 408 on a 16K mesh). The choice and every other map are unchanged; only the
+        winner's dense map is finer: over the 144 runs of docs/results.md section 0 dense error 0.0219 -> 0.0207
+        (jump 0.0263 -> 0.0234, TOSCA high-resolution 0.0258 -> 0.0205; vlasic_samba 0.0188 -> 0.0195), a 16K pair
+        about 1.14x the time ("The winner finished in wider neighbourhoods" there).
       zoomout_subsample: source vertices searched during ZoomOut's iterations (every vertex at the end).
       spectral_k: eigenfunctions of the spectral-residual evidence.
       rigidity_radius: neighbourhood radius of the local-rigidity evidence (r); probes: vertices it is measured at.

@@ -276,13 +276,16 @@ _NEIGHBORHOODS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Mesh 
 
 
 def mesh_neighborhoods(mesh, n_nb: int) -> np.ndarray:
-    """`target_neighborhoods` of a `Mesh`'s vertices, computed once per mesh and ``n_nb`` (read-only)."""
+    """`target_neighborhoods` of a `Mesh`'s vertices, computed once per mesh and ``n_nb`` (read-only). Where a larger
+    size was computed first, its first ``n_nb`` columns (the nearest, in order: one 3D query serves both sizes)."""
     try:
         memo = _NEIGHBORHOODS.setdefault(mesh, {})
     except TypeError:
         memo = {}
     if n_nb not in memo:
-        nb = target_neighborhoods(mesh.vertices, n_nb)
+        larger = [m for m in memo if m > n_nb]
+        nb = np.ascontiguousarray(memo[min(larger)][:, :n_nb]) if larger else target_neighborhoods(mesh.vertices,
+                                                                                                   n_nb)
         nb.setflags(write=False)
         memo[n_nb] = nb
     return memo[n_nb]

@@ -12,6 +12,9 @@ vertex given an image. It goes beyond the paper (whose method stays `MatchConfig
     choose               among the contenders' finished maps: spectral residual, functional-map
                          commutativity, local rigidity, WKS and mean-curvature agreement
                          (no ground truth)                                                     (choice)
+    finish the winner    on a source finer than ``winner_reference`` (5000 vertices), the winner's
+                         trilaterated map finished by ZoomOut again in neighbourhoods grown with
+                         the mesh (the choice is unchanged)                                    (dense)
     exact isometry       a relabelled copy is detected and the map snapped to it               (dense)
     result               the winner's dense map; its images of the coarse bases
 
@@ -99,8 +102,8 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         tri = each(lambda h: trilaterated_map(lm, geo_tgt, images[h], matched[h],
                                               k=opts.trilateration_k, n_cand=n_cand, eps=opts.trilateration_eps * r),
                    matched)
-        for n in {n_nb, n_wide}:
-            mesh_neighborhoods(geo_tgt.mesh, n)  # remembered for zoomout_inputs and widened
+        for n in sorted({n_nb, n_wide}, reverse=True):  # remembered for zoomout_inputs and widened (one query)
+            mesh_neighborhoods(geo_tgt.mesh, n)
     with timer("spectra"):  # what is left of solving them (all of it without a helper)
         spec_src, spec_tgt = spectra()
     with timer("dense"):
