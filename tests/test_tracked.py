@@ -152,6 +152,10 @@ def test_the_winner_is_finished_again_in_wider_neighbourhoods_after_the_choice(d
         assert np.array_equal(wide.tracked.survivor_maps[h], m) == (h != w)
     np.testing.assert_array_equal(wide.dense_map, wide.tracked.survivor_maps[w])
     assert wide.ground_truth["dense_mean"] < 0.02
+    # a lone contender (zoomout_top=1) skips the usual ZoomOut and gets the same wider map as when it wins among all
+    lone = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=opts.replace(zoomout_top=1))).tracked
+    assert lone.choice["contenders"] == [w]
+    np.testing.assert_array_equal(lone.survivor_maps[w], wide.tracked.survivor_maps[w])
     # at or above the source's resolution nothing changes
     same = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(winner_reference=n)))
     np.testing.assert_array_equal(same.dense_map, demo_result.dense_map)

@@ -133,7 +133,8 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         best = first_choice.scores[ranked[0]]
         contenders = [h for h in ranked[: opts.zoomout_top] if opts.zoomout_gap is None or
                       first_choice.scores[h] - best <= opts.zoomout_gap]
-        finish(contenders)
+        # a lone contender on a mesh finer than winner_reference is finished below, in the wider neighbourhoods only
+        finish(contenders if len(contenders) > 1 or n_wide == n_nb else ())
     else:
         first_choice, contenders = None, [int(s) for s in survivors]
     # Each map's evidence is its own: with zoomout_all the contenders' terms are read from every finished map's. A
