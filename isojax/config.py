@@ -277,6 +277,14 @@ class TrackedOptions:
         winner's dense map is finer: over the 144 runs of docs/results.md section 0 dense error 0.0219 -> 0.0207
         (jump 0.0263 -> 0.0234, TOSCA high-resolution 0.0258 -> 0.0205; vlasic_samba 0.0188 -> 0.0195), a 16K pair
         about 1.14x the time ("The winner finished in wider neighbourhoods" there).
+      winner_neighbors: the winner's second ZoomOut searches at least this many target vertices around each image
+        (at the source's resolution, scaled by n_target / n_source as ``zoomout_neighbors`` is), so that more than
+        ``zoomout_neighbors`` finishes the winner again on any mesh. Default 128: only meshes finer than
+        ``winner_reference`` are finished again. 256 (chosen on FAUST across its two subjects, runs outside the 144 of
+        docs/results.md section 0: on the 31 right picks of 34 runs the dense error was 0.0276 with 128, 0.0257 with
+        256, 0.0347 with 512) lowers the 144 runs' dense error from 0.0207 to 0.0203 (FAUST 0.0198 -> 0.0184, TOSCA
+        5K 0.0256 -> 0.0237) at 1.22x the time of a 5K pair: an option, not the default, while speed is short of its
+        targets ("The winner's second ZoomOut on 5K meshes" there).
       zoomout_subsample: source vertices searched during ZoomOut's iterations (every vertex at the end).
       spectral_k: eigenfunctions of the spectral-residual evidence.
       rigidity_radius: neighbourhood radius of the local-rigidity evidence (r); probes: vertices it is measured at.
@@ -320,6 +328,7 @@ class TrackedOptions:
     zoomout_neighbors: int = 128
     zoomout_reference: int | None = None
     winner_reference: int | None = 5000
+    winner_neighbors: int = 128
     zoomout_subsample: int = 2000
     spectral_k: int = 40
     rigidity_radius: float = 1.0
@@ -362,6 +371,7 @@ class TrackedOptions:
         """The neighbourhood size the winner is finished with (``winner_reference``): at least
         `zoomout_neighbor_count` (the same where the winner needs no second ZoomOut)."""
         return max(self._neighbor_count(self.winner_reference, n_target, n_source),
+                   self.target_count(self.winner_neighbors, n_target, n_source),
                    self.zoomout_neighbor_count(n_target, n_source))
 
     def _neighbor_count(self, reference: int | None, n_target: int, n_source: int) -> int:
@@ -396,6 +406,7 @@ _TRACKED_RULES = {
     "zoomout_neighbors": _int(1, why="target vertices searched per image (default 128)"),
     "zoomout_reference": _int(1, optional=True, why="a source resolution in vertices, or None (the default)"),
     "winner_reference": _int(1, optional=True, why="a source resolution in vertices, or None"),
+    "winner_neighbors": _int(1, why="target vertices searched per image in the winner's second ZoomOut"),
     "zoomout_subsample": _int(1, why="source vertices searched during ZoomOut's iterations (default 2000)"),
     "spectral_k": _int(1, why="eigenfunctions of the spectral residual (default 40)"),
     "rigidity_radius": _real(0.0, lo_open=True, why="a distance in units of r (default 1)"),

@@ -67,6 +67,7 @@ BAD_TRACKED = {
     "zoomout_neighbors": [0, 1.5],
     "zoomout_reference": [0, 2.5, "5000", INF],
     "winner_reference": [0, 2.5, "5000", INF],
+    "winner_neighbors": [0, 2.5, "256", None],
     "zoomout_subsample": [0, None],
     "spectral_k": [0, 40.0],
     "rigidity_radius": [0.0, NAN],
@@ -204,9 +205,13 @@ def test_target_counts_cover_the_same_part_of_the_surface():
     assert r.zoomout_neighbor_count(5000, 20000) == 128  # a fine source against a coarse target: as at 5K
     assert t.zoomout_neighbor_count(100, 100) == 100  # never more than the target has
     # the winner's second ZoomOut: grown as zoomout_reference grows them, never below the choice's neighbourhoods
-    w, off = t, t.replace(winner_reference=None)
-    assert w.winner_reference == 5000  # the default
+    w = t.replace(winner_reference=5000, winner_neighbors=128)
+    off = w.replace(winner_reference=None)
     assert w.winner_neighbor_count(15830, 15830) == 408 and w.winner_neighbor_count(5000, 5000) == 128
     assert w.winner_neighbor_count(5000, 20000) == 128 and off.winner_neighbor_count(5000, 20000) == 32
     assert off.winner_neighbor_count(15830, 15830) == 128
+    # a count of its own: at least winner_neighbors at the source's resolution, scaled as the other target counts
+    c = w.replace(winner_neighbors=256)
+    assert c.winner_neighbor_count(5000, 5000) == 256 and c.winner_neighbor_count(10000, 5000) == 512
+    assert c.winner_neighbor_count(15830, 15830) == 408 and c.winner_neighbor_count(8431, 8431) == 256
     assert r.replace(winner_reference=10000).winner_neighbor_count(15830, 15830) == 408

@@ -138,27 +138,34 @@ def test_the_choices_evidence_reads_only_the_eigenpairs_its_weights_were_fitted_
     assert below["wks"] != base["wks"] and below["commutativity"] != base["commutativity"]
 
 
-def test_the_winner_is_finished_again_in_wider_neighbourhoods_after_the_choice(demo, demo_result):
+def test_the_winner_is_finished_again_in_wider_neighbourhoods_after_the_choice(demo):
     # winner_reference below the source's resolution: the choice is made on the maps of the usual neighbourhoods (its
     # report and the losers' maps unchanged), and only the winner's dense map is ZoomOut's in wider ones.
-    base = demo_result.tracked
     n = demo[0].n_vertices
-    opts = isojax.TrackedOptions(winner_reference=n // 2)
+
+    def run(**kw):
+        return isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(**kw)),
+                            ground_truth="identity")
+
+    base = run(winner_reference=None, winner_neighbors=128).tracked  # no second ZoomOut
+    opts = isojax.TrackedOptions(winner_reference=n // 2, winner_neighbors=128)
     assert opts.winner_neighbor_count(n, n) == 2 * opts.zoomout_neighbor_count(n, n) == 256
-    wide = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=opts), ground_truth="identity")
+    wide = run(**{k: getattr(opts, k) for k in ("winner_reference", "winner_neighbors")})
     assert wide.tracked.choice == base.choice
     w = base.choice["winner"]
     for h, m in base.survivor_maps.items():
         assert np.array_equal(wide.tracked.survivor_maps[h], m) == (h != w)
     np.testing.assert_array_equal(wide.dense_map, wide.tracked.survivor_maps[w])
     assert wide.ground_truth["dense_mean"] < 0.02
+    # the same neighbourhoods asked for by count give the same map
+    np.testing.assert_array_equal(run(winner_reference=None, winner_neighbors=256).dense_map, wide.dense_map)
     # a lone contender (zoomout_top=1) skips the usual ZoomOut and gets the same wider map as when it wins among all
     lone = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=opts.replace(zoomout_top=1))).tracked
     assert lone.choice["contenders"] == [w]
     np.testing.assert_array_equal(lone.survivor_maps[w], wide.tracked.survivor_maps[w])
-    # at or above the source's resolution nothing changes
-    same = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(winner_reference=n)))
-    np.testing.assert_array_equal(same.dense_map, demo_result.dense_map)
+    # at or above the source's resolution, with the usual count, nothing changes
+    np.testing.assert_array_equal(run(winner_reference=n, winner_neighbors=128).dense_map,
+                                  base.survivor_maps[w])
 
 
 def test_the_choice_uses_no_ground_truth(demo, demo_result):
