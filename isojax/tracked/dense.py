@@ -506,21 +506,25 @@ def zoomout_inputs(spec_src, spec_tgt, mesh_tgt, *, n_neighbors: int, n_subsampl
     """`ZoomOutInputs` of two spectra: the target mesh's 3D neighbourhoods, a seeded subsample of source vertices."""
     nv, nvt = len(spec_src.mass), len(spec_tgt.mass)
     Vs, Vt = vertex_bucket(nv), vertex_bucket(nvt)
-    nb = mesh_neighborhoods(mesh_tgt, n_neighbors)
     rng = np.random.default_rng(seed)
     sub = np.arange(nv) if n_subsample >= nv else np.sort(rng.choice(nv, n_subsample, replace=False))
     return ZoomOutInputs(
         phi_src=to_device(pad(spec_src.evecs, (Vs, spec_src.evecs.shape[1]), dtype)),
         mass_src=to_device(pad(spec_src.mass, (Vs,), dtype)),
         phi_tgt=to_device(pad(spec_tgt.evecs, (Vt, spec_tgt.evecs.shape[1]), dtype)),
-        neighbors=to_device(pad(nb, (Vt, nb.shape[1]))),
+        neighbors=_device_neighborhoods(mesh_tgt, n_neighbors, Vt),
         subsample=to_device(pad(sub, (min(n_subsample, Vs),), fill=int(sub[0]))))
 
 
 def widened(zo: ZoomOutInputs, mesh_tgt, n_neighbors: int) -> ZoomOutInputs:
     """``zo`` with the target mesh's ``n_neighbors``-vertex neighbourhoods (`mesh_neighborhoods`), padded alike."""
+    return zo._replace(neighbors=_device_neighborhoods(mesh_tgt, n_neighbors, zo.phi_tgt.shape[0]))
+
+
+def _device_neighborhoods(mesh_tgt, n_neighbors: int, n_rows: int) -> jax.Array:
+    """`mesh_neighborhoods` padded to ``n_rows`` rows, on the device."""
     nb = mesh_neighborhoods(mesh_tgt, n_neighbors)
-    return zo._replace(neighbors=to_device(pad(nb, (zo.phi_tgt.shape[0], nb.shape[1]))))
+    return to_device(pad(nb, (n_rows, nb.shape[1])))
 
 
 def trilaterated_map(lm: Landmarks, geo_tgt, images: np.ndarray, matched: np.ndarray, *, k: int, n_cand: int,
