@@ -220,7 +220,7 @@ def shortcuts(names=("tr_reg_001", "tr_reg_009", "tr_reg_002", "tr_reg_013", "tr
         built = cloud.cloud.edges
         all_edges = pointcloud.graph_edges(cloud.cloud.L, cloud.vertices)
         N = vertex_normals(V, F)[fi]
-        true = all_edges[np.einsum("ij,ij->i", N[all_edges[:, 0]], N[all_edges[:, 1]]) > pointcloud.MIN_NORMAL_DOT]
+        true = pointcloud.surface_edges(cloud.vertices, N, all_edges)
         for label, edges in (("estimated (as built)", built), ("the mesh's", true)):
             w = np.linalg.norm(cloud.vertices[edges[:, 0]] - cloud.vertices[edges[:, 1]], axis=1)
             G = sp.coo_matrix((w, (edges[:, 0], edges[:, 1])), shape=(cloud.n_vertices,) * 2).tocsr()

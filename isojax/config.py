@@ -290,6 +290,10 @@ class TrackedOptions:
       rigidity_radius: neighbourhood radius of the local-rigidity evidence (r); probes: vertices it is measured at.
       wks_energies: energies of the wave kernel signature evidence.
       weights: `ChoiceWeights`, the evidence's weights in the choice.
+      cloud_weights: the same for a pair of point clouds: the defaults plus the mean curvature's disagreement,
+        1 x its mean and 4 x its median (a cloud's spectra come from a graph that takes short cuts where parts touch;
+        its curvature is fitted to each point's neighbours). Chosen leave one dataset out on the 48 cloud runs of
+        docs/results.md section 7 (FAUST's and TOSCA's), both folds picking 4 x the median.
       zoomout_top: how many survivors ZoomOut finishes before the final choice: the best this many by the same
         evidence measured on their trilaterated maps (a ZoomOut costs more than everything else a survivor needs).
         At least ``survivors`` (the default): every survivor is finished and the choice weighs every finished map;
@@ -335,6 +339,7 @@ class TrackedOptions:
     probes: int = 2000
     wks_energies: int = 32
     weights: ChoiceWeights = ChoiceWeights()
+    cloud_weights: ChoiceWeights = ChoiceWeights(curvature=1.0, curvature_median=4.0)
     zoomout_top: int = 4
     zoomout_gap: float | None = 1.0
     zoomout_all: bool = False
@@ -413,6 +418,7 @@ _TRACKED_RULES = {
     "probes": _int(1, why="vertices the rigidity is measured at (default 2000)"),
     "wks_energies": _int(2, why="energies of the wave kernel signature (default 32)"),
     "weights": _nested(ChoiceWeights, "ChoiceWeights(spectral_residual=1.0, ...) or a dict of weights"),
+    "cloud_weights": _nested(ChoiceWeights, "ChoiceWeights(curvature_median=4.0, ...) or a dict of weights"),
     "zoomout_top": _int(1, why="survivors finished by ZoomOut before the final choice (default 4: all)"),
     "zoomout_gap": _real(0.0, optional=True, why="a difference of choice scores (default 1.0; None: no gap)"),
     "zoomout_all": _flag,

@@ -247,6 +247,27 @@ def test_point_cloud_geometry_on_a_sphere():
     assert np.median(np.abs(d[far] / true[far] - 1)) < 0.1
 
 
+def test_point_cloud_graph_leaves_out_edges_across_touching_sheets():
+    # Two parallel grids 0.4 spacings apart with the same normals (sheets that interpenetrate, as FAUST's arms and
+    # body do: the normals' test alone keeps the edges between them), joined by nothing else.
+    from isojax.geometry.pointcloud import surface_edges
+
+    g = np.stack(np.meshgrid(np.arange(6.0), np.arange(6.0), indexing="ij"), -1).reshape(-1, 2)
+    V = np.vstack([np.c_[g, np.zeros(36)], np.c_[g + 0.1, np.full(36, 0.4)]])
+    N = np.tile([0.0, 0.0, 1.0], (72, 1))
+    grid = [(i, j) for i in range(36) for j in range(i + 1, 36) if np.abs(g[i] - g[j]).sum() == 1]
+    within = np.array(grid + [(i + 36, j + 36) for i, j in grid])
+    across = np.array([(i, i + 36) for i in range(36)])
+    e = surface_edges(V, N, np.unique(np.sort(np.vstack([within, across]), axis=1), axis=0))
+    kept = {tuple(x) for x in e.tolist()}
+    assert {tuple(x) for x in within.tolist()} <= kept  # the surface's edges all stay
+    assert len(kept) - len(within) == 1  # of the 36 across, one: what keeps the graph connected
+    tilted = np.array([(i, i + 1) for i in range(0, 30, 6)])  # along the sheet, though N disagrees with it a bit
+    N2 = N.copy()
+    N2[tilted[:, 0]] = [0.0, 0.5, np.sqrt(0.75)]
+    assert {tuple(x) for x in surface_edges(V, N2, within).tolist()} == {tuple(x) for x in within.tolist()}
+
+
 def test_point_cloud_duplicates_are_merged_and_mapped():
     X = sphere_points(500)
     Y = np.vstack([X, X[:3]])

@@ -101,6 +101,16 @@ def test_zoomout_finishes_the_best_few_on_their_trilaterated_maps(demo, demo_res
     assert one.choice["margin"] == pytest.approx(sorted(scores.values())[1] - sorted(scores.values())[0])
 
 
+def test_a_pair_of_point_clouds_is_chosen_with_the_cloud_weights(demo):
+    clouds = [isojax.load_mesh(np.asarray(m.vertices), name=m.name) for m in demo]
+    c = isojax.match(*clouds).tracked.choice
+    tri = {int(h): t for h, t in c["trilateration_terms"].items()}
+    scores = {int(h): v for h, v in c["trilateration_scores"].items()}
+    assert len(tri) > 1
+    assert choose(tri, isojax.TrackedOptions().cloud_weights, list(tri)).scores == pytest.approx(scores)
+    assert choose(tri, isojax.TrackedOptions().weights, list(tri)).scores != pytest.approx(scores)
+
+
 def test_the_choices_evidence_reads_only_the_eigenpairs_its_weights_were_fitted_with(demo):
     # ZoomOut reads n_eigenpairs (120) but the choice's WKS and commutativity read the first choice_eigenpairs (80):
     # eigenpairs past them, and a functional map's entries past them, change no term; one below them does.

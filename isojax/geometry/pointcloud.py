@@ -21,6 +21,7 @@ from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
 __all__ = ["N_NEIGHBORS", "N_NORMAL", "N_GRAPH", "PointCloudGeometry", "laplacian_and_mass", "graph_edges",
+           "surface_edges",
            "pca_normals",
            "orient_normals", "gaussian_curvature"]
 
@@ -32,6 +33,9 @@ N_NORMAL = 12
 N_GRAPH = 8
 #: ... and only those whose oriented normals agree better than this (facing sheets have opposite normals).
 MIN_NORMAL_DOT = -0.5
+#: ... and that run along the surface: |n . e| below this at both ends (e the edge's unit direction, n the PCA
+#: normal; an edge between two sheets that touch runs across them, along their normals).
+MAX_TANGENT_DOT = 0.6
 
 
 def laplacian_and_mass(V: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -63,6 +67,28 @@ def graph_edges(L: sp.spmatrix, V: np.ndarray, k: int = N_GRAPH) -> np.ndarray:
     e = np.concatenate([np.stack([r[close], c[close]], axis=1), np.stack([mst.row, mst.col], axis=1)])
     e = np.unique(np.sort(e, axis=1).astype(np.int64), axis=0)
     return e
+
+
+def surface_edges(V: np.ndarray, N: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """The ``edges`` (sorted ``[ne, 2]``) that run along the surface, and the fewest others that keep it connected.
+
+    Two sheets that touch (an arm against the body) face each other, and an edge between them runs across both,
+    along their normals: a short cut no surface path takes. Kept: the edges whose oriented normals agree
+    (``n_i . n_j > MIN_NORMAL_DOT``) and that are tangent at both ends (``|n . e| < MAX_TANGENT_DOT``); then the
+    minimum spanning tree of all ``edges``, the dropped ones weighted 1000 times their length, so that the graph
+    stays connected wherever the local triangulations connect it (a dropped edge returns only where nothing else
+    joins its two sides)."""
+    n = len(V)
+    i, j = edges[:, 0], edges[:, 1]
+    d = V[j] - V[i]
+    length = np.linalg.norm(d, axis=1)
+    d /= np.maximum(length, 1e-300)[:, None]
+    along = np.maximum(np.abs(np.einsum("ij,ij->i", N[i], d)), np.abs(np.einsum("ij,ij->i", N[j], d)))
+    keep = (np.einsum("ij,ij->i", N[i], N[j]) > MIN_NORMAL_DOT) & (along < MAX_TANGENT_DOT)
+    w = np.where(keep, length, 1000.0 * length) + 1e-300
+    tree = csgraph.minimum_spanning_tree(sp.coo_matrix((w, (i, j)), shape=(n, n)).tocsr()).tocoo()
+    e = np.concatenate([edges[keep], np.stack([tree.row, tree.col], axis=1).astype(np.int64)])
+    return np.unique(np.sort(e, axis=1), axis=0)
 
 
 def pca_normals(V: np.ndarray, k: int = N_NORMAL) -> tuple[np.ndarray, np.ndarray]:
@@ -140,9 +166,7 @@ class PointCloudGeometry:
         N, idx = pca_normals(V)
         N = orient_normals(V, N, edges, self.mass)
         self._normals_and_neighbors = N, idx
-        # Two sheets that touch (an arm against the body) face each other: their normals point towards each other,
-        # and an edge between them is a short cut no surface path takes.
-        self.edges = edges[np.einsum("ij,ij->i", N[edges[:, 0]], N[edges[:, 1]]) > MIN_NORMAL_DOT]
+        self.edges = surface_edges(V, N, edges)
 
     @property
     def normals(self) -> np.ndarray:

@@ -126,9 +126,10 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
                                          [C for _, C in of.values()], r, config, context), strict=True))
 
     maps: dict = {}
+    weights = opts.cloud_weights if geo_src.mesh.is_point_cloud and geo_tgt.mesh.is_point_cloud else opts.weights
     finish(matched if not early or opts.zoomout_all else ())
     if early:  # the best few on their trilaterated maps are finished by ZoomOut, and the choice made among them
-        first_choice = choose(terms_of(first), opts.weights, survivors)
+        first_choice = choose(terms_of(first), weights, survivors)
         ranked = sorted(first_choice.scores, key=first_choice.scores.get)
         best = first_choice.scores[ranked[0]]
         contenders = [h for h in ranked[: opts.zoomout_top] if opts.zoomout_gap is None or
@@ -143,7 +144,7 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
     alone = len(contenders) == 1 and first_choice is not None
     finished = terms_of(maps) if early and opts.zoomout_all else {} if alone else \
         terms_of({h: maps[h] for h in contenders})
-    final = first_choice if alone else choose({h: finished[h] for h in contenders}, opts.weights, contenders)
+    final = first_choice if alone else choose({h: finished[h] for h in contenders}, weights, contenders)
     report = final._replace(
         survivors=[int(s) for s in survivors], contenders=contenders,
         trilateration_scores=None if first_choice is None else first_choice.scores,
