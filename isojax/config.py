@@ -294,6 +294,11 @@ class TrackedOptions:
         1 x its mean and 4 x its median (a cloud's spectra come from a graph that takes short cuts where parts touch;
         its curvature is fitted to each point's neighbours). Chosen leave one dataset out on the 48 cloud runs of
         docs/results.md section 7 (FAUST's and TOSCA's), both folds picking 4 x the median.
+      ambiguity_threshold: a pick whose `isojax.tracked.choice.ambiguity` reaches this is flagged ``ambiguous``
+        (a warning line from the CLI). Chosen on the 300 cross-subject FAUST runs of docs/results/choice, the only
+        group with enough wrong picks (a round number below their wrong picks' 10th percentile, 1.127): 28 of their
+        30 wrong picks reach 1.12, 23 of their 270 right ones (8.5%); checked on the other 192 recorded runs (the 144
+        and 48 hard ones): the one wrong pick flagged, none of the 191 right ones.
       zoomout_top: how many survivors ZoomOut finishes before the final choice: the best this many by the same
         evidence measured on their trilaterated maps (a ZoomOut costs more than everything else a survivor needs).
         At least ``survivors`` (the default): every survivor is finished and the choice weighs every finished map;
@@ -340,6 +345,7 @@ class TrackedOptions:
     wks_energies: int = 32
     weights: ChoiceWeights = ChoiceWeights()
     cloud_weights: ChoiceWeights = ChoiceWeights(curvature=1.0, curvature_median=4.0)
+    ambiguity_threshold: float = 1.12
     zoomout_top: int = 4
     zoomout_gap: float | None = 1.0
     zoomout_all: bool = False
@@ -419,6 +425,7 @@ _TRACKED_RULES = {
     "wks_energies": _int(2, why="energies of the wave kernel signature (default 32)"),
     "weights": _nested(ChoiceWeights, "ChoiceWeights(spectral_residual=1.0, ...) or a dict of weights"),
     "cloud_weights": _nested(ChoiceWeights, "ChoiceWeights(curvature_median=4.0, ...) or a dict of weights"),
+    "ambiguity_threshold": _real(0.0, why="a ratio of curvature disagreements (default 1.12)"),
     "zoomout_top": _int(1, why="survivors finished by ZoomOut before the final choice (default 4: all)"),
     "zoomout_gap": _real(0.0, optional=True, why="a difference of choice scores (default 1.0; None: no gap)"),
     "zoomout_all": _flag,

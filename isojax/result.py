@@ -257,6 +257,21 @@ class MatchResult:
         return self.config.method
 
     @property
+    def ambiguous(self) -> bool | None:
+        """Whether the default method flagged its pick as one to check (`isojax.tracked.choice.ambiguity` at or
+        above ``TrackedOptions.ambiguity_threshold``); None for the paper's method or a report without the flag."""
+        return None if self.tracked is None else self.tracked.choice.get("ambiguous")
+
+    @property
+    def runner_up_map(self) -> np.ndarray | None:
+        """``[nv_src]`` the dense map of the hypothesis the choice ranked second (input files' order), as
+        ``dense_map``; None when only one hypothesis survived, for the paper's method, or for a report read back."""
+        t = self.tracked
+        if t is None or t.survivor_maps is None or int(t.choice["runner_up"]) < 0:
+            return None
+        return t.survivor_maps.get(int(t.choice["runner_up"]))
+
+    @property
     def matches(self) -> np.ndarray:
         """``[c, 2]`` (source vertex, target vertex) of every matched source base, input files' vertex order."""
         ok = self.images >= 0
@@ -323,7 +338,7 @@ _REPORT_KEYS = frozenset({
 #: Keys of a report that name its inputs rather than describe the result (`MatchResult.labels`).
 _LABEL_KEYS = ("source", "target", "description")
 #: Keys a report may have besides the ground truth's scores.
-_OPTIONAL_KEYS = frozenset({"dense_map", "repairs", "paper", "tracked", *_LABEL_KEYS})
+_OPTIONAL_KEYS = frozenset({"dense_map", "runner_up_map", "repairs", "paper", "tracked", *_LABEL_KEYS})
 
 
 def _nan(x) -> float:

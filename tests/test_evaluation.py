@@ -158,6 +158,7 @@ def test_evaluate_cli_writes_every_file(tmp_path):
             assert r["d_ground"] < r["d_ground_floor"] and 0 < r["dense_mean"] < 0.05
             assert len(r["dense_errors"]) == 1000 and r["dense_within_005"] > 0.5
             assert r["winner"] >= 0 and r["margin"] >= 0 and "runner_up" in r  # which hypothesis won, by how much
+            assert r["ambiguous"] is (r["ambiguity"] >= isojax.TrackedOptions().ambiguity_threshold)
         else:
             assert r["d_ground_floor"] <= r["d_ground"] + 1e-9
         if r["method"].startswith("paper"):
@@ -166,6 +167,8 @@ def test_evaluate_cli_writes_every_file(tmp_path):
     curve = np.loadtxt(out / "princeton.csv", delimiter=",", skiprows=1)
     assert np.all(np.diff(curve[:, 1:], axis=0) >= 0)
     assert "| dataset | method |" in (out / "summary.md").read_text()
+    flagged = sum(bool(r["ambiguous"]) for r in rows if r["method"] == "isojax")
+    assert f"| poses | isojax | 2 | {flagged} | 0 | 0 | {flagged} |" in (out / "summary.md").read_text()
     # Same seed, same numbers (in one process on one machine: the same computation, bit for bit).
     out2 = tmp_path / "again"
     assert main(["evaluate", str(seq), "-o", str(out2), "--limit", "1", "--radius", "0.15", "--quiet"]) == 0

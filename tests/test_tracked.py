@@ -361,3 +361,40 @@ def test_the_cli_writes_the_dense_map_and_exports_the_pair(tmp_path, demo, capsy
     # A paper-only flag without the preset: one line naming the fix.
     assert main(["match", src, tgt, "--flips", "orientation"]) == 2
     assert "--preset paper" in capsys.readouterr().err
+
+
+def test_the_pick_is_flagged_ambiguous_by_its_curvature_disagreement_on_the_shapes_own_scale(demo, demo_result):
+    from isojax.geometry.laplacian import curvature_spread
+
+    c = demo_result.tracked.choice
+    spread = 0.5 * (curvature_spread(demo[0]) + curvature_spread(demo[1]))
+    assert c["ambiguity"] == pytest.approx(c["terms"][str(c["winner"])]["curvature_median"] / spread)
+    assert c["ambiguous"] is (c["ambiguity"] >= isojax.TrackedOptions().ambiguity_threshold)
+    assert demo_result.ambiguous is c["ambiguous"] is False  # a right pick on a smooth pair
+    low = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(ambiguity_threshold=0.0)))
+    assert low.ambiguous is True and low.tracked.choice["ambiguity"] == pytest.approx(c["ambiguity"])
+    np.testing.assert_array_equal(low.dense_map, demo_result.dense_map)  # a flag: the map is the same
+    runner = demo_result.runner_up_map
+    assert runner is demo_result.tracked.survivor_maps[c["runner_up"]] and runner.shape == demo_result.dense_map.shape
+    read = isojax.MatchResult.from_dict(json.loads(json.dumps(demo_result.to_dict())))
+    assert read.ambiguous is False and read.runner_up_map is None  # the flag reads back; the maps are not kept
+
+
+def test_the_cli_warns_of_an_ambiguous_pick_and_keeps_the_runner_up(tmp_path, demo, demo_result, capsys,
+                                                                      monkeypatch):
+    import isojax.tracked.method
+    from isojax.cli import main
+
+    monkeypatch.setattr(isojax.tracked.method, "ambiguity", lambda *a: 9.0)
+    src, tgt = _write_off(tmp_path / "a.off", demo[0]), _write_off(tmp_path / "b.off", demo[1])
+    out = tmp_path / "out.json"
+    assert main(["match", src, tgt, "-o", str(out), "--dense", "--keep-runner-up", "-q"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"isojax: warning: {src} -> {tgt}: the pick may be a symmetric flip")
+    assert "9.00 x" in err[0] and "runner_up_map" in err[0]
+    d = json.loads(out.read_text())
+    assert d["tracked"]["choice"]["ambiguous"] is True and len(d["runner_up_map"]) == demo[0].n_vertices
+    assert d["runner_up_map"] != d["dense_map"]
+    assert main(["match", src, tgt, "--keep-runner-up", "-q"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("isojax: error: --keep-runner-up") and "add --dense" in err and "\n" not in err

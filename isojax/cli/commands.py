@@ -79,9 +79,19 @@ def match(args: argparse.Namespace) -> int:
         t["load"], t["total"] = t.get("load", 0.0) + t_load, t.get("total", 0.0) + t_load
         result = dataclasses.replace(result, timings=t, labels={"source": args.source, "target": args.target})
         d = result.to_dict(dense=args.dense)
+        if args.keep_runner_up:
+            r = result.runner_up_map
+            d["runner_up_map"] = [-1] * geo_src.mesh.n_input_vertices if r is None else r.tolist()
         if export is not None:
             _export(result, geo_src.mesh, geo_tgt.mesh, export)
         out.write(d)
+    if result.ambiguous:
+        c = result.tracked.choice
+        print(f"isojax: warning: {args.source} -> {args.target}: the pick may be a symmetric flip (its curvature "
+              f"disagreement is {c['ambiguity']:.2f} x the shapes' own spread, at or above "
+              f"{config.tracked.ambiguity_threshold:g}); check the map"
+              + (", or try runner_up_map" if args.keep_runner_up else ", or rerun with --dense --keep-runner-up to "
+                 "get the runner-up's map"), file=sys.stderr)
     if not args.quiet:
         n_src, n_tgt = geo_src.mesh.n_vertices, geo_tgt.mesh.n_vertices
         header = f"source {args.source} ({n_src:,} vertices) -> target {args.target} ({n_tgt:,} vertices)"
@@ -94,6 +104,8 @@ def match(args: argparse.Namespace) -> int:
 
 
 def _check_dense(args, config: MatchConfig) -> None:
+    if getattr(args, "keep_runner_up", False) and not getattr(args, "dense", False):
+        raise CliError("--keep-runner-up writes the runner-up's dense map beside the winner's; add --dense")
     if (getattr(args, "dense", False) or getattr(args, "export", None) is not None) and config.method != "tracked":
         flag = "--dense" if getattr(args, "dense", False) else "--export"
         raise CliError(f"{flag} needs a dense map, which only the default method makes; leave out --preset paper")

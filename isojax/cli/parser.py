@@ -174,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     m.add_argument("--dense", action="store_true", help="add \"dense_map\" to OUT.json: the target vertex of every "
                    "source vertex, both in the input files' vertex order (the default method)")
+    m.add_argument("--keep-runner-up", action="store_true", help="with --dense, add \"runner_up_map\": the dense map "
+                   "of the hypothesis the choice ranked second (-1 where it has none; the map to try when the pick is "
+                   "flagged ambiguous)")
     m.add_argument("--export", default=None, metavar="DIR", help="write DIR/source.ply and DIR/target.ply coloured "
                    "through the dense map (MeshLab, Polyscope) and DIR/pair.png (the default method)")
     m.add_argument("-q", "--quiet", action="store_true", help="print nothing on success")

@@ -82,7 +82,8 @@ def records(pair: Pair, geo_src, geo_tgt, moved, results: dict, config: MatchCon
     for method, res in tracked.items():
         rows.insert(0, _vertex_row(base, ctx, geo_src, geo_tgt, base_idx_src, geo_tgt.mesh.from_file_index(res.images),
                                    gt, gt_sym, res.dense_map, method=method, seconds=res.timings.get("total", 0.0),
-                                   **{k: res.tracked.choice[k] for k in ("winner", "runner_up", "margin")}))
+                                   **{k: res.tracked.choice[k] for k in ("winner", "runner_up", "margin")},
+                                   **{k: res.tracked.choice.get(k) for k in ("ambiguity", "ambiguous")}))
     rows.append(_row(base, ctx, oracle_perm(ctx.G), method="ground-truth map", seconds=0.0))
     repairs = [dict(mesh=role, file=str(path), **r.to_dict()) for role, geo, path in
                (("source", geo_src, pair.source), ("target", geo_tgt, pair.target)) for r in geo.mesh.repairs]

@@ -106,6 +106,19 @@ def summary_markdown(rows: list[dict], title: str = "", skipped: dict | None = N
                 f"{cell('d_iso', 'v_iso_max')} | {mean('d_ground_floor'):.3f}r | {symaware} | "
                 f"{len(conf)}/{len(sel)} ({len(mirror)}) | {n_flipped} | {dense} | {mean('seconds'):.2f} |"
             )
+    flagged = [r for r in rows if r.get("ambiguous") is not None]
+    if flagged:
+        lines += ["", "## Flagged picks", "", "Pairs whose pick the default method flagged ambiguous (its map's "
+                  "curvature disagreement at or above `TrackedOptions.ambiguity_threshold` times the shapes' own "
+                  "spread: a possible symmetric flip), beside the confused ones (D_ground > 2r).", "",
+                  "| dataset | method | pairs | flagged | confused | confused and flagged | right but flagged |",
+                  "|---|---|---:|---:|---:|---:|---:|"]
+        for key in dict.fromkeys((r.get("dataset", ""), r["method"]) for r in flagged):
+            sel = [r for r in flagged if (r.get("dataset", ""), r["method"]) == key]
+            conf = [r for r in sel if r.get("confused")]
+            lines.append(f"| {key[0]} | {key[1]} | {len(sel)} | {sum(bool(r['ambiguous']) for r in sel)} | "
+                         f"{len(conf)} | {sum(bool(r['ambiguous']) for r in conf)} | "
+                         f"{sum(bool(r['ambiguous']) for r in sel if not r.get('confused'))} |")
     lines += ["", f"One row per pair: pairs.md ({len({r['pair'] for r in rows})} pairs)."]
     repairs = {(x["file"], x["found"], x["action"]): x for r in rows for x in r.get("repairs", [])}
     if repairs:

@@ -19,7 +19,7 @@ import scipy.sparse.linalg as sla
 from ..errors import IsojaxError
 
 __all__ = ["Spectrum", "cotangent_laplacian", "stiffness_and_mass", "spectrum", "spectrum_problem", "solve_spectrum",
-           "known_spectrum", "remember_spectrum", "wks_energies", "wks", "mean_curvature"]
+           "known_spectrum", "remember_spectrum", "wks_energies", "wks", "mean_curvature", "curvature_spread"]
 
 
 class Spectrum(NamedTuple):
@@ -201,3 +201,38 @@ def mean_curvature(mesh) -> np.ndarray:
         H.setflags(write=False)
         memo["mean_curvature"] = H
     return memo["mean_curvature"]
+
+
+#: `curvature_spread`'s neighbourhood radius (units of sqrt(area)), its sample of points, and the most vertices
+#: their neighbours are drawn from (a finer mesh's are drawn from a sample of its vertices: the cost is the same).
+SPREAD_RADIUS = 0.05
+SPREAD_SAMPLE = 4000
+SPREAD_POOL = 8000
+SPREAD_NEAR = 128
+
+
+def curvature_spread(mesh) -> float:
+    """How much `mean_curvature` differs between nearby points: the median over ``SPREAD_SAMPLE`` vertices x (drawn
+    by area, seed 0) of ``|H(x) - H(y)|``, y a vertex drawn at random within ``SPREAD_RADIUS`` sqrt(area) of x
+    (Euclidean; among at most ``SPREAD_POOL`` vertices drawn by area). It is the curvature disagreement of a map
+    that is right up to that distance: the scale against which a map's own disagreement is read (a shape with
+    wrinkled cloth reads high, a smooth one low). Computed once per mesh."""
+    memo = _memo(mesh)
+    if "curvature_spread" not in memo:
+        from scipy.spatial import cKDTree
+
+        H = mean_curvature(mesh)
+        area = np.asarray(mesh.vertex_areas, np.float64)
+        p = area / area.sum()
+        rng = np.random.default_rng(0)
+        n = len(H)
+        x = rng.choice(n, min(SPREAD_SAMPLE, n), p=p)
+        pool = np.arange(n) if n <= SPREAD_POOL else np.unique(rng.choice(n, SPREAD_POOL, p=p))
+        # the ball's points among the SPREAD_NEAR nearest (a ball of the pool holds about 63 on average)
+        d, idx = cKDTree(mesh.vertices[pool]).query(mesh.vertices[x], k=min(SPREAD_NEAR, len(pool)),
+                                                    distance_upper_bound=SPREAD_RADIUS * np.sqrt(mesh.area))
+        sizes = np.isfinite(d).sum(axis=1)
+        ok = sizes > 0
+        pick = idx[ok, (rng.random(ok.sum()) * sizes[ok]).astype(np.int64)]
+        memo["curvature_spread"] = float(np.median(np.abs(H[x[ok]] - H[pool[pick]])))
+    return memo["curvature_spread"]

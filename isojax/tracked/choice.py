@@ -6,6 +6,7 @@
                outweigh); lower is better for each
     choose     each term made relative to the best survivor, weighted (`isojax.config.ChoiceWeights`), summed;
                the lowest wins, the runner-up and the margin are reported
+    ambiguity  the winner's curvature disagreement on the shapes' own scale: a pick to check when it is high
 """
 
 from __future__ import annotations
@@ -15,10 +16,11 @@ from typing import NamedTuple
 import numpy as np
 
 from ..config import ChoiceWeights, MatchConfig
-from ..geometry.laplacian import mean_curvature, wks, wks_energies
+from ..geometry.laplacian import curvature_spread, mean_curvature, wks, wks_energies
 from .dense import ZoomOutInputs, local_rigidity, spectral_residual, to_device
 
-__all__ = ["EvidenceContext", "evidence_context", "evidence", "weighted_median", "ChoiceReport", "choose"]
+__all__ = ["EvidenceContext", "evidence_context", "evidence", "weighted_median", "ChoiceReport", "choose",
+           "ambiguity"]
 
 
 class EvidenceContext(NamedTuple):
@@ -116,6 +118,8 @@ class ChoiceReport(NamedTuple):
       trilateration_terms: ``{hypothesis: {term: value}}``, the evidence those scores were built from (None with them).
       zoomout_terms: with ``TrackedOptions(zoomout_all=True)``, the evidence of every survivor's finished map; else
         None.
+      ambiguity: the winner's median curvature disagreement over the shapes' `curvature_spread` (`ambiguity`);
+        ambiguous: whether it reaches ``TrackedOptions.ambiguity_threshold``: a pick to check (None where not read).
     """
 
     winner: int
@@ -128,6 +132,8 @@ class ChoiceReport(NamedTuple):
     trilateration_scores: dict | None = None
     trilateration_terms: dict | None = None
     zoomout_terms: dict | None = None
+    ambiguity: float | None = None
+    ambiguous: bool | None = None
 
     def to_dict(self) -> dict:
         out = dict(winner=self.winner, runner_up=self.runner_up, margin=self.margin,
@@ -137,7 +143,20 @@ class ChoiceReport(NamedTuple):
         for name in ("trilateration_scores", "trilateration_terms", "zoomout_terms"):
             if getattr(self, name) is not None:
                 out[name] = {str(k): v for k, v in getattr(self, name).items()}
+        for name in ("ambiguity", "ambiguous"):
+            if getattr(self, name) is not None:
+                out[name] = getattr(self, name)
         return out
+
+
+def ambiguity(report: ChoiceReport, mesh_src, mesh_tgt) -> float:
+    """How far the winner's map is from agreeing with the shapes' curvature: its median mean-curvature disagreement
+    (the ``curvature_median`` evidence term, on the map the choice scored) over the mean of the two shapes'
+    `isojax.geometry.laplacian.curvature_spread` (the disagreement of a map right up to 0.05 sqrt(area)). On the
+    492 recorded runs of docs/results/choice right picks read 0.12-1.19 (1st-99th percentile; 0.3-0.9 outside
+    FAUST), wrong ones 1.06-1.44 (all of them across FAUST's subjects but one); the scale is the shapes' own."""
+    spread = 0.5 * (curvature_spread(mesh_src) + curvature_spread(mesh_tgt))
+    return float(report.terms[report.winner]["curvature_median"] / max(spread, 1e-300))
 
 
 def choose(terms: dict, weights: ChoiceWeights | dict, survivors) -> ChoiceReport:

@@ -39,7 +39,7 @@ from ..result import MatchResult, TrackedDetails
 from ..stages.batch import pad_pair
 from ..stages.cost import isometry_measures
 from ..stages.signflip import sign_patterns
-from .choice import ChoiceReport, choose, evidence, evidence_context
+from .choice import ChoiceReport, ambiguity, choose, evidence, evidence_context
 from .dense import (
     candidate_count,
     fine_landmarks,
@@ -158,6 +158,9 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
     if opts.exact_isometry:
         with timer("exact"):  # an exact isometry (e.g. a relabelled copy) is detected and the map snapped to it
             dense, exact = snap_exact(geo_tgt, dense, lm, k=opts.trilateration_k, n_cand=n_cand, tol=opts.exact_tol)
+    with timer("choice"):  # a warning for a pick whose curvature disagrees more than right maps' do
+        a = ambiguity(report, geo_src.mesh, geo_tgt.mesh)
+        report = report._replace(ambiguity=a, ambiguous=bool(a >= opts.ambiguity_threshold and not exact))
     with timer("result"):
         return _result(geo_src, geo_tgt, coarse, coarse_hyp, fine_hyp, orient, report, sign_scores, dense, exact,
                        {h: m for h, (m, _) in maps.items()}, config)
