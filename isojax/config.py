@@ -299,6 +299,10 @@ class TrackedOptions:
         group with enough wrong picks (a round number below their wrong picks' 10th percentile, 1.127): 28 of their
         30 wrong picks reach 1.12, 23 of their 270 right ones (8.5%); checked on the other 192 recorded runs (the 144
         and 48 hard ones): the one wrong pick flagged, none of the 191 right ones.
+      ambiguity_repick: on an ambiguous pick, take a second look: every survivor finished by ZoomOut, and the one
+        whose map has the lowest median curvature disagreement wins (the flag stays set). Chosen on the same 300
+        cross-subject records (among re-choosing with the choice's weights plus 1-8 x the curvature's median): 30
+        wrong picks -> 24 (14 put right, 8 right ones made wrong); the 48 hard runs: 1 -> 0; the 144: no pick flagged.
       zoomout_top: how many survivors ZoomOut finishes before the final choice: the best this many by the same
         evidence measured on their trilaterated maps (a ZoomOut costs more than everything else a survivor needs).
         At least ``survivors`` (the default): every survivor is finished and the choice weighs every finished map;
@@ -346,6 +350,7 @@ class TrackedOptions:
     weights: ChoiceWeights = ChoiceWeights()
     cloud_weights: ChoiceWeights = ChoiceWeights(curvature=1.0, curvature_median=4.0)
     ambiguity_threshold: float = 1.12
+    ambiguity_repick: bool = True
     zoomout_top: int = 4
     zoomout_gap: float | None = 1.0
     zoomout_all: bool = False
@@ -426,6 +431,7 @@ _TRACKED_RULES = {
     "weights": _nested(ChoiceWeights, "ChoiceWeights(spectral_residual=1.0, ...) or a dict of weights"),
     "cloud_weights": _nested(ChoiceWeights, "ChoiceWeights(curvature_median=4.0, ...) or a dict of weights"),
     "ambiguity_threshold": _real(0.0, why="a ratio of curvature disagreements (default 1.12)"),
+    "ambiguity_repick": _flag,
     "zoomout_top": _int(1, why="survivors finished by ZoomOut before the final choice (default 4: all)"),
     "zoomout_gap": _real(0.0, optional=True, why="a difference of choice scores (default 1.0; None: no gap)"),
     "zoomout_all": _flag,

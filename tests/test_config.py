@@ -77,6 +77,7 @@ BAD_TRACKED = {
                 dict.fromkeys(ChoiceWeights().as_dict(), 0.0)],
     "cloud_weights": [{"curvature_median": -4.0}, {"colour": 1.0}, dict.fromkeys(ChoiceWeights().as_dict(), 0.0)],
     "ambiguity_threshold": [-1.0, NAN, "1.1"],
+    "ambiguity_repick": ["yes", 1],
     "zoomout_top": [0, 1.5, None],
     "zoomout_gap": [-0.1, "0.9", float("nan")],
     "zoomout_all": ["yes", 1],

@@ -371,9 +371,20 @@ def test_the_pick_is_flagged_ambiguous_by_its_curvature_disagreement_on_the_shap
     assert c["ambiguity"] == pytest.approx(c["terms"][str(c["winner"])]["curvature_median"] / spread)
     assert c["ambiguous"] is (c["ambiguity"] >= isojax.TrackedOptions().ambiguity_threshold)
     assert demo_result.ambiguous is c["ambiguous"] is False  # a right pick on a smooth pair
-    low = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(ambiguity_threshold=0.0)))
+    flag_only = isojax.TrackedOptions(ambiguity_threshold=0.0, ambiguity_repick=False)
+    low = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=flag_only))
     assert low.ambiguous is True and low.tracked.choice["ambiguity"] == pytest.approx(c["ambiguity"])
-    np.testing.assert_array_equal(low.dense_map, demo_result.dense_map)  # a flag: the map is the same
+    np.testing.assert_array_equal(low.dense_map, demo_result.dense_map)  # a flag alone: the map is the same
+    assert "rechosen_from" not in low.tracked.choice
+    # The second look: every survivor finished, the lowest median curvature disagreement wins.
+    look = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(ambiguity_threshold=0.0)))
+    every = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_all=True)))
+    terms = every.tracked.choice["zoomout_terms"]
+    best = min(terms, key=lambda h: (terms[h]["curvature_median"], int(h)))
+    lc = look.tracked.choice
+    assert lc["winner"] == int(best) and lc["ambiguous"] is True
+    assert lc.get("rechosen_from", lc["winner"]) == c["winner"]  # set where the second look changed the pick
+    np.testing.assert_array_equal(look.dense_map, every.tracked.survivor_maps[lc["winner"]])
     runner = demo_result.runner_up_map
     assert runner is demo_result.tracked.survivor_maps[c["runner_up"]] and runner.shape == demo_result.dense_map.shape
     read = isojax.MatchResult.from_dict(json.loads(json.dumps(demo_result.to_dict())))
@@ -398,3 +409,20 @@ def test_the_cli_warns_of_an_ambiguous_pick_and_keeps_the_runner_up(tmp_path, de
     assert main(["match", src, tgt, "--keep-runner-up", "-q"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("isojax: error: --keep-runner-up") and "add --dense" in err and "\n" not in err
+
+
+@pytest.mark.slow
+def test_the_second_look_on_an_ambiguous_pick_takes_the_survivor_that_agrees_best_with_the_curvature(data_dir):
+    # FAUST tr_reg_006 -> tr_reg_010 (two people) in the files' order: a pick the flag catches (a whole-body
+    # confusion, docs/results.md section 0), where the second look changes the winner.
+    folder = data_dir / "faust_5k_bcicp" / "vtx_5k"
+    pair = folder / "tr_reg_006.off", folder / "tr_reg_010.off"
+    first = isojax.match(*pair, isojax.MatchConfig(tracked=isojax.TrackedOptions(ambiguity_repick=False)))
+    every = isojax.match(*pair, isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_all=True,
+                                                                                 ambiguity_repick=False)))
+    look = isojax.match(*pair)
+    c, lc, terms = first.tracked.choice, look.tracked.choice, every.tracked.choice["zoomout_terms"]
+    assert c["ambiguous"] is lc["ambiguous"] is True and "rechosen_from" not in c
+    best = int(min(terms, key=lambda h: (terms[h]["curvature_median"], int(h))))
+    assert best != c["winner"] and lc["winner"] == best and lc["rechosen_from"] == c["winner"] == lc["runner_up"]
+    assert not np.array_equal(look.dense_map, first.dense_map)

@@ -120,6 +120,10 @@ class ChoiceReport(NamedTuple):
         None.
       ambiguity: the winner's median curvature disagreement over the shapes' `curvature_spread` (`ambiguity`);
         ambiguous: whether it reaches ``TrackedOptions.ambiguity_threshold``: a pick to check (None where not read).
+      rechosen_from: on an ambiguous pick, the winner before the second look (``TrackedOptions.ambiguity_repick``:
+        every survivor finished, the one with the lowest median curvature disagreement wins), if that changed it;
+        ``winner`` is then that survivor and ``runner_up`` the first winner (``scores`` and ``margin`` are the
+        first choice's).
     """
 
     winner: int
@@ -134,6 +138,7 @@ class ChoiceReport(NamedTuple):
     zoomout_terms: dict | None = None
     ambiguity: float | None = None
     ambiguous: bool | None = None
+    rechosen_from: int | None = None
 
     def to_dict(self) -> dict:
         out = dict(winner=self.winner, runner_up=self.runner_up, margin=self.margin,
@@ -143,7 +148,7 @@ class ChoiceReport(NamedTuple):
         for name in ("trilateration_scores", "trilateration_terms", "zoomout_terms"):
             if getattr(self, name) is not None:
                 out[name] = {str(k): v for k, v in getattr(self, name).items()}
-        for name in ("ambiguity", "ambiguous"):
+        for name in ("ambiguity", "ambiguous", "rechosen_from"):
             if getattr(self, name) is not None:
                 out[name] = getattr(self, name)
         return out

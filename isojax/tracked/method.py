@@ -150,6 +150,16 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         trilateration_scores=None if first_choice is None else first_choice.scores,
         trilateration_terms=None if first_choice is None else first_choice.terms,
         zoomout_terms=finished if early and opts.zoomout_all else None)
+    with timer("choice"):  # a warning for a pick whose curvature disagrees more than right maps' do
+        a = ambiguity(report, geo_src.mesh, geo_tgt.mesh)
+        report = report._replace(ambiguity=a, ambiguous=bool(a >= opts.ambiguity_threshold))
+    if report.ambiguous and opts.ambiguity_repick and len(survivors) > 1:
+        # a second look: every survivor finished, and the one whose map agrees best with the curvature wins
+        finish(matched)
+        looked = terms_of({h: maps[h] for h in matched})
+        pick = min(looked, key=lambda h: (looked[h]["curvature_median"], h))
+        if pick != report.winner:
+            report = report._replace(winner=pick, runner_up=report.winner, rechosen_from=report.winner)
     maps = {h: maps.get(h, first.get(h)) for h in matched}  # a survivor that lost keeps its trilaterated map
     if n_wide > n_nb:  # the winner finished once more, in wider neighbourhoods (winner_reference)
         with timer("zoomout"):
@@ -158,9 +168,8 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
     if opts.exact_isometry:
         with timer("exact"):  # an exact isometry (e.g. a relabelled copy) is detected and the map snapped to it
             dense, exact = snap_exact(geo_tgt, dense, lm, k=opts.trilateration_k, n_cand=n_cand, tol=opts.exact_tol)
-    with timer("choice"):  # a warning for a pick whose curvature disagrees more than right maps' do
-        a = ambiguity(report, geo_src.mesh, geo_tgt.mesh)
-        report = report._replace(ambiguity=a, ambiguous=bool(a >= opts.ambiguity_threshold and not exact))
+    if exact:  # a relabelled copy: nothing to warn of
+        report = report._replace(ambiguous=False)
     with timer("result"):
         return _result(geo_src, geo_tgt, coarse, coarse_hyp, fine_hyp, orient, report, sign_scores, dense, exact,
                        {h: m for h, (m, _) in maps.items()}, config)
