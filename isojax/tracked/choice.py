@@ -118,7 +118,8 @@ class ChoiceReport(NamedTuple):
       trilateration_terms: ``{hypothesis: {term: value}}``, the evidence those scores were built from (None with them).
       zoomout_terms: with ``TrackedOptions(zoomout_all=True)``, the evidence of every survivor's finished map; else
         None.
-      ambiguity: the winner's median curvature disagreement over the shapes' `curvature_spread` (`ambiguity`);
+      ambiguity: the winner's median curvature disagreement over the shapes' `curvature_spread` (`ambiguity`; the
+        first winner's where the second look changed the pick);
         ambiguous: whether it reaches ``TrackedOptions.ambiguity_threshold``: a pick to check (None where not read).
       rechosen_from: on an ambiguous pick, the winner before the second look (``TrackedOptions.ambiguity_repick``:
         every survivor finished, the one with the lowest median curvature disagreement wins), if that changed it;
