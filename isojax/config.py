@@ -300,9 +300,10 @@ class TrackedOptions:
         30 wrong picks reach 1.12, 23 of their 270 right ones (8.5%); checked on the other 192 recorded runs (the 144
         and 48 hard ones): the one wrong pick flagged, none of the 191 right ones.
       ambiguity_repick: on an ambiguous pick, take a second look: every survivor finished by ZoomOut, and the one
-        whose map has the lowest median curvature disagreement wins (the flag stays set). Chosen on the same 300
-        cross-subject records (among re-choosing with the choice's weights plus 1-8 x the curvature's median): 30
-        wrong picks -> 24 (14 put right, 8 right ones made wrong); the 48 hard runs: 1 -> 0; the 144: no pick flagged.
+        whose map has the lowest median curvature disagreement wins (the flag stays set). An option, off: replayed on
+        the 300 cross-subject records it took 30 wrong picks to 24, but run afresh on 100 of those runs (seed 0, with
+        today's maps) it put 1 right and made 3 right picks wrong (8 -> 10); on the 48 hard runs 1 -> 0
+        (docs/results.md section 0, "The ambiguity flag").
       zoomout_top: how many survivors ZoomOut finishes before the final choice: the best this many by the same
         evidence measured on their trilaterated maps (a ZoomOut costs more than everything else a survivor needs).
         At least ``survivors`` (the default): every survivor is finished and the choice weighs every finished map;
@@ -350,7 +351,7 @@ class TrackedOptions:
     weights: ChoiceWeights = ChoiceWeights()
     cloud_weights: ChoiceWeights = ChoiceWeights(curvature=1.0, curvature_median=4.0)
     ambiguity_threshold: float = 1.12
-    ambiguity_repick: bool = True
+    ambiguity_repick: bool = False
     zoomout_top: int = 4
     zoomout_gap: float | None = 1.0
     zoomout_all: bool = False

@@ -377,7 +377,9 @@ def test_the_pick_is_flagged_ambiguous_by_its_curvature_disagreement_on_the_shap
     np.testing.assert_array_equal(low.dense_map, demo_result.dense_map)  # a flag alone: the map is the same
     assert "rechosen_from" not in low.tracked.choice
     # The second look: every survivor finished, the lowest median curvature disagreement wins.
-    look = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(ambiguity_threshold=0.0)))
+    assert flag_only == isojax.TrackedOptions(ambiguity_threshold=0.0)  # the second look is an option, off
+    look = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(
+        ambiguity_threshold=0.0, ambiguity_repick=True)))
     every = isojax.match(demo[0], demo[1], isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_all=True)))
     terms = every.tracked.choice["zoomout_terms"]
     best = min(terms, key=lambda h: (terms[h]["curvature_median"], int(h)))
@@ -417,10 +419,9 @@ def test_the_second_look_on_an_ambiguous_pick_takes_the_survivor_that_agrees_bes
     # confusion, docs/results.md section 0), where the second look changes the winner.
     folder = data_dir / "faust_5k_bcicp" / "vtx_5k"
     pair = folder / "tr_reg_006.off", folder / "tr_reg_010.off"
-    first = isojax.match(*pair, isojax.MatchConfig(tracked=isojax.TrackedOptions(ambiguity_repick=False)))
-    every = isojax.match(*pair, isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_all=True,
-                                                                                 ambiguity_repick=False)))
-    look = isojax.match(*pair)
+    first = isojax.match(*pair)
+    every = isojax.match(*pair, isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_all=True)))
+    look = isojax.match(*pair, isojax.MatchConfig(tracked=isojax.TrackedOptions(ambiguity_repick=True)))
     c, lc, terms = first.tracked.choice, look.tracked.choice, every.tracked.choice["zoomout_terms"]
     assert c["ambiguous"] is lc["ambiguous"] is True and "rechosen_from" not in c
     best = int(min(terms, key=lambda h: (terms[h]["curvature_median"], int(h))))
