@@ -119,8 +119,8 @@ class ChoiceReport(NamedTuple):
       zoomout_terms: with ``TrackedOptions(zoomout_all=True)``, the evidence of every survivor's finished map; else
         None.
       ambiguity: the winner's median curvature disagreement over the shapes' `curvature_spread` (`ambiguity`; the
-        first winner's where the second look changed the pick);
-        ambiguous: whether it reaches ``TrackedOptions.ambiguity_threshold``: a pick to check (None where not read).
+        first winner's where the second look changed the pick); None where not read.
+      ambiguous: whether it reaches ``TrackedOptions.ambiguity_threshold``: a pick to check (None where not read).
       rechosen_from: on an ambiguous pick, the winner before the second look (``TrackedOptions.ambiguity_repick``:
         every survivor finished, the one with the lowest median curvature disagreement wins), if that changed it;
         ``winner`` is then that survivor and ``runner_up`` the first winner (``scores`` and ``margin`` are the
