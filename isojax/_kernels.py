@@ -17,6 +17,7 @@ import hashlib
 import inspect
 import os
 import tempfile
+import threading
 from pathlib import Path
 
 import jax
@@ -24,6 +25,7 @@ import jax
 __all__ = ["kernel", "returned", "enable_kernel_cache", "folder"]
 
 _STATE: dict = {"folder": None}  # the folder `enable_kernel_cache` named
+_NONE = object()  # no call looked up yet
 
 
 def enable_kernel_cache(path) -> None:
@@ -76,7 +78,8 @@ class Kernel:
         self._static = frozenset(static_argnames)
         self._signature = inspect.signature(fun)
         self._name = f"{fun.__module__}.{fun.__qualname__}"
-        self._calls: dict = {}  # signature key -> jitted call of the exported program (or None: plain)
+        self._calls: dict = {}  # signature key -> compiled call of the exported program (or None: plain)
+        self._lock = threading.Lock()  # two threads' first calls of a signature: one reads it, the other waits
         functools.update_wrapper(self, fun)
 
     def __getattr__(self, name):
@@ -95,14 +98,18 @@ class Kernel:
             return self._jitted(*args, **kwargs)
         key = (str(tree), tuple(map(_leaf_key, leaves)), tuple(sorted((k, repr(v)) for k, v in static.items())),
                bool(jax.config.jax_enable_x64))
-        if key not in self._calls:
-            self._calls[key] = self._exported(key, bound, static)
-        call = self._calls[key]
+        call = self._calls.get(key, _NONE)
+        if call is _NONE:
+            with self._lock:
+                call = self._calls.get(key, _NONE)
+                if call is _NONE:
+                    call = self._calls[key] = self._exported(key, bound, static)
         return self._jitted(*args, **kwargs) if call is None else call(bound)
 
     def _exported(self, key, bound: dict, static: dict):
-        """The jitted call of this signature's exported program, read from the folder or exported and written
-        there; None if export or the folder fails (the plain jitted call then)."""
+        """The compiled call of this signature's exported program, read from the folder or exported and written
+        there; None if export or the folder fails (the plain jitted call then). Compiled here, under the kernel's
+        lock: a second thread calling the same signature meanwhile waits for it instead of compiling it again."""
         from jax import export
 
         digest = hashlib.sha256(repr((self._name, _digest(), key)).encode()).hexdigest()[:32]
@@ -126,7 +133,10 @@ class Kernel:
                 os.replace(tmp, path)
             except OSError:
                 pass
-        return jax.jit(exp.call)
+        try:
+            return jax.jit(exp.call).lower(bound).compile()
+        except Exception:
+            return None
 
 
 def returned(cls):

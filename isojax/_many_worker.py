@@ -94,6 +94,7 @@ def run_pair(i: int, shapes: dict, s: int, t: int, b_src, b_tgt):
     the method of the config. Returns ``(i, result or IsojaxError, timings)``."""
     from ._timing import StageTimer
     from .errors import IsojaxError
+    from .geometry.laplacian import one_blas_thread
     from .pipeline import METHODS
 
     for k, p in shapes.items():
@@ -102,7 +103,8 @@ def run_pair(i: int, shapes: dict, s: int, t: int, b_src, b_tgt):
     config = _STATE["config"]
     timer = StageTimer()
     try:
-        result = METHODS[config.method](g_s, g_t, b_src, b_tgt, config, timer)
+        with one_blas_thread():  # BLAS on one thread, as in `isojax.match`
+            result = METHODS[config.method](g_s, g_t, b_src, b_tgt, config, timer)
     except IsojaxError as e:
         result = e
     finally:

@@ -24,6 +24,7 @@ from .errors import ConfigError, IsojaxError
 from .eval.scoring import score_result
 from .geometry.geocache import GeodesicCache
 from .geometry.geodesics import _check_workers
+from .geometry.laplacian import one_blas_thread
 from .geometry.shapes import ShapeBook
 from .paper.engine import DEFAULT_BATCH, run_pairs
 from .pipeline import METHODS, with_repairs
@@ -223,7 +224,8 @@ def _here(entry, config: MatchConfig):
     i, g_s, g_t, b_s, b_t = entry
     timer = StageTimer()
     try:
-        result = METHODS[config.method](g_s, g_t, b_s, b_t, config, timer)
+        with one_blas_thread():  # BLAS on one thread, as in `isojax.match`
+            result = METHODS[config.method](g_s, g_t, b_s, b_t, config, timer)
     except IsojaxError as e:
         result = e
     return i, result, timer.totals()

@@ -16,6 +16,7 @@ from .config import MatchConfig
 from .errors import ConfigError
 from .eval.scoring import score_result
 from .geometry.geodesics import MeshGeodesics
+from .geometry.laplacian import one_blas_thread
 from .geometry.mesh import as_point_cloud, load_mesh
 from .geometry.sampling import given_bases, sample_pair
 from .paper import method as paper
@@ -45,6 +46,11 @@ def match(source, target, config: MatchConfig = MatchConfig(), *, ground_truth=N
       `MatchResult`.
     """
     _check_config(config)
+    with one_blas_thread():  # BLAS on one thread: its idle threads spun on the cores the helper and JAX work on
+        return _match(source, target, config, ground_truth, bases)
+
+
+def _match(source, target, config: MatchConfig, ground_truth, bases) -> MatchResult:
     timer = StageTimer()
     with timer("load"):
         geo_src, geo_tgt = prepare(source, target, config)

@@ -224,3 +224,28 @@ def test_candidate_count_is_a_bounded_power_of_two(setup):
     within = int((S <= 0.15).sum(axis=1).max())
     assert c >= within  # it covers every vertex within 1.5 radii of a landmark
     assert candidate_count(S, 0.1, 4 * geo.n_vertices, geo.n_vertices) >= 2 * c  # scaled to the target's count
+
+
+@pytest.mark.parametrize("spread", [0.05, 0.4])
+def test_trilateration_rows_give_trilaterate_what_full_rows_give_it(setup, spread):
+    """The cut-off rows read the same entries as full rows; with images scattered far from where the source says
+    (spread 0.4 of the diameter) some rows fall short of their cutoff and are computed in full."""
+    from isojax.tracked.dense import Landmarks
+
+    geo, lm = setup
+    n, nv = len(lm), geo.n_vertices
+    rng = np.random.default_rng(3)
+    img = np.array([rng.choice(np.flatnonzero(geo.rows([v])[0] <= spread * geo.diameter)) for v in lm])
+    matched = rng.random(n) > 0.1
+    S, D = geo.normalized_rows(lm), geo.pairwise(lm)
+    marks = Landmarks(lm, S, f32(S), f32(D), matched, nv, nv)
+    fresh = MeshGeodesics(geo.mesh)  # no cached rows: every image's row is cut off
+    rows, nearest = marks.trilateration_rows(fresh, img, matched, k=6, n_cand=48)
+    full = f32(geo.normalized_rows(img))
+    assert np.isinf(np.asarray(rows)).any()  # cut off somewhere
+    want = trilaterate(f32(S), full, jnp.asarray(matched), f32(D), jnp.asarray(nearest_columns(full, 48)), k=6,
+                       n_cand=48)
+    got = trilaterate(f32(S), rows, jnp.asarray(matched), f32(D), nearest, k=6, n_cand=48)
+    for a, b in zip(want, got, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert spread < 0.1 or fresh.n_cached > 0  # far images: rows computed in full (`rows` caches them)

@@ -224,3 +224,19 @@ def test_workers_are_opt_in_and_checked(blob):
     for bad in (-1, 1.5, "2"):
         with pytest.raises(ConfigError, match="workers"):
             MeshGeodesics(blob, workers=bad)
+
+
+def test_rows_within_are_exact_below_each_limit_and_inf_beyond(blob, blob_all_pairs):
+    geo = MeshGeodesics(blob)
+    src = np.array([0, 9, 17, 30, 44, 9])
+    limits = np.array([0.1, 0.3, 0.05, 0.6, 0.0, 0.2]) * float(blob_all_pairs.max())
+    got = geo.rows_within(src, limits, groups=3)
+    full = blob_all_pairs[src]
+    assert got.shape == (len(src), geo.n_vertices) and geo.n_cached == 0  # nothing cached
+    near = full < limits[:, None]
+    np.testing.assert_allclose(got[near], full[near], rtol=1e-12)
+    # a row shares its group's largest limit: exact at least that far, inf only beyond it
+    assert np.all(np.isinf(got[~np.isfinite(got)])) and np.all(got[np.isfinite(got)] <= full.max())
+    np.testing.assert_allclose(got[np.isfinite(got)], full[np.isfinite(got)], rtol=1e-12)
+    geo.rows([17])  # a cached full row is returned whole
+    np.testing.assert_allclose(geo.rows_within([17], 0.0)[0], full[2], rtol=1e-12)

@@ -98,6 +98,37 @@ class MeshGeodesics:
         self._block = (key, out)
         return out
 
+    def rows_within(self, sources, limits, groups: int = 4) -> np.ndarray:
+        """Dijkstra rows cut off at a distance (scipy's ``limit``): exact below each source's limit, inf beyond it.
+
+        A row cut off at a third of the diameter costs about a third of a full one. Sources are computed in up to
+        ``groups`` scipy calls, by increasing limit, each at the largest limit of its group (a row may be exact further
+        than asked). A source whose full row is cached gets that row. Nothing is cached: a caller that finds it needs an
+        entry beyond a limit asks `rows` for the full row.
+
+        Args:
+          sources: ``[s]`` vertex indices; limits: ``[s]`` distances in mesh units (or one for all).
+
+        Returns:
+          ``[s, nv]`` float64 (mesh units).
+        """
+        sources = np.asarray(sources, dtype=np.int64).reshape(-1)
+        limits = np.broadcast_to(np.asarray(limits, dtype=np.float64), sources.shape)
+        out = np.empty((len(sources), self.n_vertices))
+        todo = []
+        for i, s in enumerate(sources.tolist()):
+            row = self._rows.get(s)
+            if row is None:
+                todo.append(i)
+            else:
+                out[i] = row
+        if todo:
+            todo = np.asarray(todo)[np.argsort(limits[todo], kind="stable")]
+            for part in np.array_split(todo, min(groups, len(todo))):
+                out[part] = csgraph.dijkstra(self.graph, directed=True, indices=sources[part],
+                                             limit=float(limits[part].max()))
+        return out
+
     def _here(self, sources: np.ndarray) -> np.ndarray:
         """Dijkstra rows computed in this process."""
         return csgraph.dijkstra(self.graph, directed=True, indices=sources)

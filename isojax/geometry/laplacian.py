@@ -67,7 +67,7 @@ def stiffness_and_mass(mesh) -> tuple[sp.csr_matrix, np.ndarray]:
 _SPECTRA: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()  # Mesh -> {k: Spectrum, "mean_curvature": H}
 
 
-def arpack_blas():
+def one_blas_thread():
     """A context in which BLAS runs on one thread (threadpoolctl; restored on exit).
 
     ARPACK's Lanczos steps are BLAS-2 calls on thin ``[nv, ncv]`` blocks. Two threads solved a 5K spectrum in 0.29 s
@@ -77,6 +77,11 @@ def arpack_blas():
     mesh: this one, `isojax.geometry.helper`'s second process (which solves a pair's spectra while this one finds its
     hypotheses), `isojax.match_many`'s pinned workers. OpenBLAS's default, every core, had made one 5K spectrum take
     1-7 s beside other work.
+
+    `isojax.match` and `isojax.match_many` run a whole match in it: OpenBLAS's idle threads spin after each call,
+    and with two threads a 5K pair's other BLAS calls (the choice's, the orientation test's) cost this process 0.45 s
+    of CPU that the helper and JAX's threads were waiting for (2.0 s against 1.5 s a pair; median over 6 pairs of
+    FAUST, TOSCA and jump, 1.79 s against 2.10 s warm, the same dense maps; `.scratch` A/B, 2-core machine).
     """
     from threadpoolctl import threadpool_limits
 
@@ -123,7 +128,7 @@ def spectrum_problem(mesh, k: int = 80) -> tuple[sp.csr_matrix, np.ndarray, int]
 
 def solve_spectrum(L: sp.spmatrix, mass: np.ndarray, k: int, *, name: str = "<mesh>") -> Spectrum:
     """The ``k`` smallest eigenpairs of ``L x = lambda M x`` (M = diag(mass)) by ARPACK in shift-invert mode at a
-    small negative shift, from a seeded start vector, on one BLAS thread (`arpack_blas`): the same bits in every
+    small negative shift, from a seeded start vector, on one BLAS thread (`one_blas_thread`): the same bits in every
     process. Raises `IsojaxError` naming ``name`` if ARPACK fails."""
     n = L.shape[0]
     # A seeded start vector: ARPACK's own continues one random stream through a process, so the eigenvectors (to
@@ -131,7 +136,7 @@ def solve_spectrum(L: sp.spmatrix, mass: np.ndarray, k: int, *, name: str = "<me
     v0 = np.random.default_rng(0).standard_normal(n)
     sigma = -1e-3
     try:
-        with arpack_blas():
+        with one_blas_thread():
             evals, evecs = sla.eigsh(L, k=k, M=sp.diags(mass), sigma=sigma, which="LM", v0=v0,
                                      ncv=arpack_ncv(k, n), OPinv=_shifted_inverse(L, mass, sigma))
     except (RuntimeError, sla.ArpackError) as e:  # pragma: no cover - a degenerate mesh passes validation rarely

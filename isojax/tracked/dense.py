@@ -454,6 +454,49 @@ class Landmarks(NamedTuple):
         rows = self._padded_rows(geo_tgt, images)
         return to_device(rows), to_device(nearest_columns(rows, n_nearest, self.n))
 
+    def trilateration_rows(self, geo_tgt, images, matched, *, k: int, n_cand: int) -> tuple[jax.Array, jax.Array]:
+        """What `trilaterate` reads of `target_rows_nearest`, at a fraction of its Dijkstra cost; the same outputs.
+
+        `trilaterate` places a vertex near landmark j from the target distances between the images of j's ``k``
+        nearest landmarks and the ``n_cand`` target vertices nearest t_j: local entries. Each row is computed cut off
+        (`MeshGeodesics.rows_within`) at 1.25 x (its source distance to a landmark it serves + the source radius
+        holding that landmark's candidates) + 0.02; every entry the kernel reads is then checked, and a row missing
+        one is computed in full. What reaches the kernel is what the full rows give it (which of several target
+        vertices tied at exactly the ``n_cand``-th distance are candidates may differ, as `nearest_columns` says).
+
+        Returns:
+          ``(rows [P, Vt_padded], nearest [P, n_cand])`` as `target_rows_nearest` (entries past a row's cutoff: inf).
+        """
+        n, m = self.n, np.asarray(matched, dtype=bool)[: self.n]
+        images = np.asarray(images, dtype=np.int64)
+        kk, kc = min(k, n), min(n_cand, self.n_tgt)
+        if m.sum() < kk or n_cand > self.n_tgt:  # trilaterate would read unmatched rows, or padding columns
+            return self.target_rows_nearest(geo_tgt, images, n_cand)
+        L = np.where(m[:, None] & m[None, :], np.asarray(self.D)[:n, :n], np.inf)
+        nbl = np.argsort(L, axis=1, kind="stable")[:, :kk]  # as top_k(-L) orders them: ties by index
+        # each landmark's candidates lie about as far from its image as this many source vertices from it
+        n_src = self.rows.shape[1]
+        reach = np.partition(self.rows, min(n_src - 1, int(np.ceil(kc * n_src / self.n_tgt))), axis=1)
+        reach = reach[:, min(n_src - 1, int(np.ceil(kc * n_src / self.n_tgt)))]
+        need = np.zeros(n)
+        js = np.flatnonzero(m)
+        np.maximum.at(need, nbl[js].ravel(), (np.take_along_axis(L[js], nbl[js], 1) + reach[js, None]).ravel())
+        limit = np.where(m, 1.25 * need + 0.02, 0.0) * geo_tgt.diameter
+        rows = geo_tgt.rows_within(images, limit)
+        for _ in range(2):
+            nearest = nearest_columns(rows, kc)
+            read = rows[nbl[js][:, :, None], nearest[js][:, None, :]]  # [j, kk, kc]: every entry trilaterate uses
+            short = np.isinf(rows[js[:, None], nearest[js]]).any(1)  # fewer than kc vertices within the cutoff
+            bad = np.zeros(n, dtype=bool)
+            bad[js[short]] = True
+            bad[np.unique(nbl[js][np.isinf(read).any(2)])] = True
+            if not bad.any():
+                break
+            rows[bad] = geo_tgt.rows(images[bad])
+        out = np.broadcast_to(np.arange(kc, dtype=np.int32), (self.size, kc)).copy()  # padding rows as
+        out[:n] = nearest  # `nearest_columns` gives them
+        return to_device(pad(rows / geo_tgt.diameter, (self.size, self.size_tgt), self.D.dtype, 1e3)), to_device(out)
+
     def _padded_rows(self, geo_tgt, images) -> np.ndarray:
         return pad(geo_tgt.normalized_rows(images), (self.size, self.size_tgt), self.D.dtype, 1e3)
 
@@ -537,7 +580,7 @@ def trilaterated_map(lm: Landmarks, geo_tgt, images: np.ndarray, matched: np.nda
         rows: `Landmarks.target_rows_nearest`); matched: ``[P]`` which landmarks have an image; k, n_cand, eps: as
         `trilaterate`.
     """
-    rows, nearest = lm.target_rows_nearest(geo_tgt, images, n_cand)
+    rows, nearest = lm.trilateration_rows(geo_tgt, images, matched, k=k, n_cand=n_cand)
     return trilaterate(lm.rows_padded, rows, to_device(matched), lm.D, nearest, k=k, n_cand=n_cand, eps=eps)[0]
 
 
