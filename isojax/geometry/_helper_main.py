@@ -31,14 +31,15 @@ def main(argv: list[str]) -> int:
         s = solve_spectrum(scipy.sparse.csr_matrix((data, indices, indptr), shape=shape), mass, k, name=name)
         return s.evals, s.evecs
 
-    def dijkstra(token, arrays, sources):
+    def dijkstra(token, arrays, sources, limit=np.inf):
         if arrays is not None:  # a new graph: kept, the least recently used beyond GRAPHS dropped (as the parent does)
             indptr, indices, data, n = arrays
             graphs[token] = scipy.sparse.csr_matrix((data, indices, indptr), shape=(n, n))
             while len(graphs) > GRAPHS:
                 graphs.popitem(last=False)
         graphs.move_to_end(token)
-        return csgraph.dijkstra(graphs[token], directed=True, indices=np.asarray(sources, dtype=np.int64))
+        return csgraph.dijkstra(graphs[token], directed=True, indices=np.asarray(sources, dtype=np.int64),
+                                limit=float(limit))
 
     tasks = {"spectrum": spectrum, "dijkstra": dijkstra, "ping": lambda: True}
     inbox, outbox = Connection(int(argv[0]), writable=False), Connection(int(argv[1]), readable=False)

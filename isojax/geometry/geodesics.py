@@ -103,8 +103,9 @@ class MeshGeodesics:
 
         A row cut off at a third of the diameter costs about a third of a full one. Sources are computed in up to
         ``groups`` scipy calls, by increasing limit, each at the largest limit of its group (a row may be exact further
-        than asked). A source whose full row is cached gets that row. Nothing is cached: a caller that finds it needs an
-        entry beyond a limit asks `rows` for the full row.
+        than asked); every other group goes to the session's helper process when it is free, as `rows` splits a large
+        batch. A source whose full row is cached gets that row. Nothing is cached: a caller that finds it needs an entry
+        beyond a limit asks `rows` for the full row.
 
         Args:
           sources: ``[s]`` vertex indices; limits: ``[s]`` distances in mesh units (or one for all).
@@ -122,11 +123,24 @@ class MeshGeodesics:
                 todo.append(i)
             else:
                 out[i] = row
-        if todo:
-            todo = np.asarray(todo)[np.argsort(limits[todo], kind="stable")]
-            for part in np.array_split(todo, min(groups, len(todo))):
+        if not todo:
+            return out
+        todo = np.asarray(todo)[np.argsort(limits[todo], kind="stable")]
+        parts = np.array_split(todo, min(groups, len(todo)))
+        h = helper.get() if (self.workers == 0 and len(parts) > 1 and len(todo) >= 8
+                             and len(todo) * self.n_vertices >= _MIN_PARALLEL_ENTRIES) else None
+        away = {i: h.dijkstra(self.graph, sources[p], float(limits[p].max())) for i, p in enumerate(parts)
+                if i % 2 == 1} if h is not None and h.idle else {}
+        for i, part in enumerate(parts):
+            if i not in away:
                 out[part] = csgraph.dijkstra(self.graph, directed=True, indices=sources[part],
                                              limit=float(limits[part].max()))
+        for i, fut in away.items():
+            try:
+                out[parts[i]] = h.result(fut)
+            except helper.HelperError:
+                out[parts[i]] = csgraph.dijkstra(self.graph, directed=True, indices=sources[parts[i]],
+                                                 limit=float(limits[parts[i]].max()))
         return out
 
     def _here(self, sources: np.ndarray) -> np.ndarray:

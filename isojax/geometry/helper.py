@@ -108,9 +108,9 @@ class Helper:
         L = L.tocsr()
         return self.submit("spectrum", L.data, L.indices, L.indptr, L.shape, mass, k, name)
 
-    def dijkstra(self, graph, sources: np.ndarray) -> concurrent.futures.Future:
-        """Dijkstra rows from ``sources`` on a csr edge ``graph``: a future of ``[s, nv]`` float64. The graph crosses
-        the pipe once; the helper keeps the `GRAPHS` most recently used."""
+    def dijkstra(self, graph, sources: np.ndarray, limit: float = np.inf) -> concurrent.futures.Future:
+        """Dijkstra rows from ``sources`` on a csr edge ``graph`` (cut off at ``limit``, scipy's): a future of
+        ``[s, nv]`` float64. The graph crosses the pipe once; the helper keeps the `GRAPHS` most recently used."""
         with self._lock:
             known = self._tokens.get(id(graph))  # (weak reference, token): scipy's sparse matrices are unhashable
             if known is not None and known[0]() is graph:
@@ -131,7 +131,7 @@ class Helper:
                 while len(self._graphs) > GRAPHS:
                     self._graphs.popitem(last=False)
                 arrays = (graph.indptr, graph.indices, graph.data, graph.shape[0])
-            return self.submit("dijkstra", token, arrays, np.asarray(sources, dtype=np.int64))
+            return self.submit("dijkstra", token, arrays, np.asarray(sources, dtype=np.int64), float(limit))
 
     def _write(self) -> None:
         while True:
