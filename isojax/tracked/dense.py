@@ -482,7 +482,8 @@ class Landmarks(NamedTuple):
         js = np.flatnonzero(m)
         np.maximum.at(need, nbl[js].ravel(), (np.take_along_axis(L[js], nbl[js], 1) + reach[js, None]).ravel())
         limit = np.where(m, 1.25 * need + 0.02, 0.0) * geo_tgt.diameter
-        rows = geo_tgt.rows_within(images, limit)
+        # in the kernel's float, as `target_rows_nearest` ranks them
+        rows = (geo_tgt.rows_within(images, limit) / geo_tgt.diameter).astype(self.D.dtype)
         for _ in range(2):
             nearest = nearest_columns(rows, kc)
             read = rows[nbl[js][:, :, None], nearest[js][:, None, :]]  # [j, kk, kc]: every entry trilaterate uses
@@ -492,10 +493,10 @@ class Landmarks(NamedTuple):
             bad[np.unique(nbl[js][np.isinf(read).any(2)])] = True
             if not bad.any():
                 break
-            rows[bad] = geo_tgt.rows(images[bad])
+            rows[bad] = geo_tgt.normalized_rows(images[bad])
         out = np.broadcast_to(np.arange(kc, dtype=np.int32), (self.size, kc)).copy()  # padding rows as
         out[:n] = nearest  # `nearest_columns` gives them
-        return to_device(pad(rows / geo_tgt.diameter, (self.size, self.size_tgt), self.D.dtype, 1e3)), to_device(out)
+        return to_device(pad(rows, (self.size, self.size_tgt), self.D.dtype, 1e3)), to_device(out)
 
     def _padded_rows(self, geo_tgt, images) -> np.ndarray:
         return pad(geo_tgt.normalized_rows(images), (self.size, self.size_tgt), self.D.dtype, 1e3)
