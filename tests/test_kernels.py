@@ -94,3 +94,29 @@ def test_a_program_export_cannot_take_falls_back_to_the_plain_call(folder, monke
     f = Kernel(_scaled, ("k",))
     np.testing.assert_array_equal(f(jnp.arange(4.0), 2.0, k=2), [0.0, 2.0])
     assert list(f._calls.values()) == [None]
+
+
+def test_two_threads_first_calls_read_and_compile_a_signature_once(folder, monkeypatch):
+    import threading
+    import time
+
+    f = Kernel(_scaled, ("k",))
+    calls = []
+    real = Kernel._exported
+
+    def slow(self, *args):
+        calls.append(threading.current_thread().name)
+        time.sleep(0.2)  # the other thread arrives while this one reads and compiles
+        return real(self, *args)
+
+    monkeypatch.setattr(Kernel, "_exported", slow)
+    out = {}
+    threads = [threading.Thread(target=lambda i=i: out.setdefault(i, f(jnp.arange(4.0), float(i), k=3)))
+               for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(calls) == 1
+    np.testing.assert_array_equal(out[0], [0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(out[1], [0.0, 1.0, 2.0])
