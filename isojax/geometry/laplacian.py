@@ -79,9 +79,10 @@ def one_blas_thread():
     1-7 s beside other work.
 
     `isojax.match` and `isojax.match_many` run a whole match in it: OpenBLAS's idle threads spin after each call,
-    and with two threads a 5K pair's other BLAS calls (the choice's, the orientation test's) cost this process 0.45 s
-    of CPU that the helper and JAX's threads were waiting for (2.0 s against 1.5 s a pair; median over 6 pairs of
-    FAUST, TOSCA and jump, 1.79 s against 2.10 s warm, the same dense maps; `.scratch` A/B, 2-core machine).
+    and with two threads a 5K pair's other BLAS calls (NumPy's matrix products and decompositions) cost this process
+    about 0.45 s of CPU that the helper and JAX's threads were waiting for (2.0 s of CPU against 1.5 s a pair; median
+    over 6 pairs of FAUST, TOSCA and jump, 1.79 s against 2.10 s warm, the same dense maps; `.scratch` A/B, 2-core
+    machine).
     """
     from threadpoolctl import threadpool_limits
 
