@@ -133,19 +133,17 @@ class MeshGeodesics:
                 if i % 2 == 1} if h is not None and h.idle else {}
         for i, part in enumerate(parts):
             if i not in away:
-                out[part] = csgraph.dijkstra(self.graph, directed=True, indices=sources[part],
-                                             limit=float(limits[part].max()))
+                out[part] = self._here(sources[part], float(limits[part].max()))
         for i, fut in away.items():
             try:
                 out[parts[i]] = h.result(fut)
             except helper.HelperError:
-                out[parts[i]] = csgraph.dijkstra(self.graph, directed=True, indices=sources[parts[i]],
-                                                 limit=float(limits[parts[i]].max()))
+                out[parts[i]] = self._here(sources[parts[i]], float(limits[parts[i]].max()))
         return out
 
-    def _here(self, sources: np.ndarray) -> np.ndarray:
-        """Dijkstra rows computed in this process."""
-        return csgraph.dijkstra(self.graph, directed=True, indices=sources)
+    def _here(self, sources: np.ndarray, limit: float = np.inf) -> np.ndarray:
+        """Dijkstra rows computed in this process (cut off at ``limit``)."""
+        return csgraph.dijkstra(self.graph, directed=True, indices=sources, limit=limit)
 
     def _dijkstra(self, sources: np.ndarray) -> np.ndarray:
         if len(sources) * self.n_vertices < _MIN_PARALLEL_ENTRIES or len(sources) < 8:

@@ -476,8 +476,8 @@ class Landmarks(NamedTuple):
         nbl = np.argsort(L, axis=1, kind="stable")[:, :kk]  # as top_k(-L) orders them: ties by index
         # each landmark's candidates lie about as far from its image as this many source vertices from it
         n_src = self.rows.shape[1]
-        reach = np.partition(self.rows, min(n_src - 1, int(np.ceil(kc * n_src / self.n_tgt))), axis=1)
-        reach = reach[:, min(n_src - 1, int(np.ceil(kc * n_src / self.n_tgt)))]
+        q = min(n_src - 1, int(np.ceil(kc * n_src / self.n_tgt)))
+        reach = np.partition(self.rows, q, axis=1)[:, q]
         need = np.zeros(n)
         js = np.flatnonzero(m)
         np.maximum.at(need, nbl[js].ravel(), (np.take_along_axis(L[js], nbl[js], 1) + reach[js, None]).ravel())
