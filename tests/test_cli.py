@@ -827,37 +827,3 @@ def test_jax_platforms_without_that_backend_is_an_environment_error(files, tmp_p
     line = check_error(p.returncode, p.stdout, p.stderr, before, watch,
                        [f"JAX_PLATFORMS={value}: JAX cannot start that backend", "unset JAX_PLATFORMS"])
     assert "internal error" not in line
-
-
-def test_program_exit_joins_threads_and_runs_atexit_before_leaving():
-    """`isojax.cli.main._leave` skips only the interpreter's teardown: a thread still running is joined and the
-    ``atexit`` functions run (the helper process's shutdown is one), and the status is the one given."""
-    script = ("import atexit, threading, time\n"
-              "from isojax.cli.main import _leave\n"
-              "atexit.register(lambda: print('atexit ran', flush=True))\n"
-              "threading.Thread(target=lambda: (time.sleep(0.3), print('thread done', flush=True))).start()\n"
-              "_leave(3)\n"
-              "print('not reached')\n")
-    p = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60, env=ENV)
-    assert (p.returncode, p.stdout.split(), p.stderr) == (3, ["thread", "done", "atexit", "ran"], "")
-
-
-def test_program_imports_pause_then_freeze_the_collector(monkeypatch):
-    """In the program the imports run with the collector paused and what they made is then frozen; a script calling
-    `main` keeps its collector untouched."""
-    import gc
-    import importlib
-
-    cli_main = importlib.import_module("isojax.cli.main")  # the module (isojax.cli.main is also its function)
-    frozen = gc.get_freeze_count()
-    with cli_main._imports():
-        assert gc.isenabled()
-    assert gc.get_freeze_count() == frozen
-    monkeypatch.setattr(cli_main, "_PROGRAM", True)
-    try:
-        with cli_main._imports():
-            assert not gc.isenabled()
-            made = [[] for _ in range(1000)]
-        assert gc.isenabled() and gc.get_freeze_count() >= frozen + len(made)
-    finally:
-        gc.unfreeze()

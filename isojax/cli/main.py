@@ -6,13 +6,9 @@ by signal N (one line ``isojax: interrupted by ...``, no temporary file left).
 
 from __future__ import annotations
 
-import atexit
-import contextlib
-import gc
 import os
 import signal
 import sys
-import threading
 import traceback
 import warnings
 
@@ -59,69 +55,20 @@ def main(argv: list[str] | None = None) -> int:
 def console() -> None:
     """The ``isojax`` program (``[project.scripts]``, ``python -m isojax``): `main`, then exit with its status.
 
-    The program leaves with ``os._exit`` once its work is done (`_leave`): after what a normal exit runs (threads
-    joined, ``atexit``'s functions, stdout and stderr flushed) but without the interpreter's teardown of every module,
-    which took 0.4 s after a match (JAX's and XLA's objects), a seventh of a cold ``isojax match`` of a 5K pair. A
-    run stopped by a signal leaves at once with ``os._exit`` once stdout and stderr are flushed (its temporaries are
+    A run stopped by a signal leaves at once with ``os._exit`` once stdout and stderr are flushed (its temporaries are
     removed and its one line printed by then): a Ctrl-C that came while JAX was being imported or was compiling left
     its extension modules in a state in which the interpreter's shutdown crashed (SIGSEGV after the line: 10 of 64
     SIGINTs swept over 0-1.6 s into a FAUST 5K match here, all from 0.95 s on), so the status was -11, not 130.
     """
-    global _PROGRAM
-    _PROGRAM = True
-    _leave(main())
-
-
-#: Set by `console`: this process is the ``isojax`` program, not a script calling `main`, so it may freeze the
-#: collector's view of the imported modules (`_imports`) and leave without the interpreter's teardown (`_leave`).
-_PROGRAM = False
-
-
-def _flush() -> None:
-    for stream in (sys.stdout, sys.stderr):
-        try:
-            stream.flush()
-        except (OSError, ValueError):  # a closed pipe: nothing more can reach it
-            pass
-
-
-def _leave(status: int) -> None:
-    """Exit with ``status``: a signal's at once; a finished run's after threads and ``atexit`` (`console`)."""
+    status = main()
     if status >= 128:
-        _flush()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed pipe: nothing more can reach it
+                pass
         os._exit(status)
-    try:
-        shutdown_threads = getattr(threading, "_shutdown", None)  # what the interpreter's exit runs first
-        if shutdown_threads is not None:
-            shutdown_threads()  # joins the threads; concurrent.futures' pools leave here
-        atexit._run_exitfuncs()  # the helper process stopped, multiprocessing's children joined
-    except BaseException:  # noqa: BLE001 - anything odd: the ordinary exit, teardown and all
-        sys.exit(status)
-    _flush()
-    os._exit(status)
-
-
-@contextlib.contextmanager
-def _imports():
-    """The program's imports (JAX, the stages) with the cyclic garbage collector paused, then frozen.
-
-    Importing JAX and isojax's stages allocates about half a million long-lived objects, which woke the collector
-    some 280 times, twice for a full pass over all of them: 0.13-0.15 s of a cold ``isojax match`` (0.9-1.0 s of
-    imports). In the program (`console`) the collector is paused while they load and what they made is then frozen
-    (`gc.freeze`: never walked again; modules live as long as the process). A script calling `main` keeps its
-    collector as it was.
-    """
-    if not _PROGRAM:
-        yield
-        return
-    enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        gc.freeze()
-        if enabled:
-            gc.enable()
+    sys.exit(status)
 
 
 def _interrupted(signals: Signals, signum: int | None, commits: int) -> int:
@@ -158,12 +105,10 @@ def _main(argv, signals: Signals, commits: int) -> int:
                 from ..geometry import helper
 
                 helper.start()
-            with signals.deferred(), _imports():  # JAX's C++ extensions load here, where a Ctrl-C must wait
+            with signals.deferred():  # JAX's C++ extensions load here, where a Ctrl-C must wait (Signals.deferred)
                 import jax  # noqa: F401
 
                 check_jax_platform()
-                if args.command in ("match", "demo", "evaluate"):
-                    import isojax.pipeline  # noqa: F401 - the stages' modules, under the same pause
             status = getattr(commands, args.run)(args)
             signals.check()  # a signal that library code swallowed still counts
     except UsageError as e:
