@@ -294,6 +294,12 @@ class TrackedOptions:
         1 x its mean and 4 x its median (a cloud's spectra come from a graph that takes short cuts where parts touch;
         its curvature is fitted to each point's neighbours). Chosen leave one dataset out on the 48 cloud runs of
         docs/results.md section 7 (FAUST's and TOSCA's), both folds picking 4 x the median.
+      cloud_survivors, cloud_survivor_ratio: a pair of point clouds (a mesh paired with a cloud included) lets up to
+        ``cloud_survivors`` hypotheses reach the dense level: the ``survivors`` of a mesh pair and the next ones whose
+        fine D_iso is within ``cloud_survivor_ratio`` x the best's (None: any). A cloud's graph geodesics take short
+        cuts where parts touch, so the right hypothesis is ranked lower among near-equal ones more often than on a
+        mesh. The ratio was chosen on the 48 cloud runs of docs/results.md section 7 over 1.0 (none), 1.05, 1.1, 1.15,
+        1.2 and None: FAUST's runs pick 1.1, TOSCA's 1.15 (1.1-None within 0.0001 of each other); both together 1.1.
       ambiguity_threshold: a pick whose `isojax.tracked.choice.ambiguity` reaches this is flagged ``ambiguous``
         (a warning line from the CLI). Chosen on the 300 cross-subject FAUST runs of docs/results/choice, the only
         group with enough wrong picks (a round number below their wrong picks' 10th percentile, 1.127): 28 of their
@@ -350,6 +356,8 @@ class TrackedOptions:
     wks_energies: int = 32
     weights: ChoiceWeights = ChoiceWeights()
     cloud_weights: ChoiceWeights = ChoiceWeights(curvature=1.0, curvature_median=4.0)
+    cloud_survivors: int = 8
+    cloud_survivor_ratio: float | None = 1.1
     ambiguity_threshold: float = 1.12
     ambiguity_repick: bool = False
     zoomout_top: int = 4
@@ -431,6 +439,8 @@ _TRACKED_RULES = {
     "wks_energies": _int(2, why="energies of the wave kernel signature (default 32)"),
     "weights": _nested(ChoiceWeights, "ChoiceWeights(spectral_residual=1.0, ...) or a dict of weights"),
     "cloud_weights": _nested(ChoiceWeights, "ChoiceWeights(curvature_median=4.0, ...) or a dict of weights"),
+    "cloud_survivors": _int(1, why="how many hypotheses of a pair of point clouds reach the dense level (default 8)"),
+    "cloud_survivor_ratio": _real(1.0, optional=True, why="a ratio of fine D_iso (default 1.1; None: any)"),
     "ambiguity_threshold": _real(0.0, why="a ratio of curvature disagreements (default 1.12)"),
     "ambiguity_repick": _flag,
     "zoomout_top": _int(1, why="survivors finished by ZoomOut before the final choice (default 4: all)"),

@@ -76,6 +76,8 @@ BAD_TRACKED = {
     "weights": [{"spectral_residual": -1.0}, {"colour": 1.0}, "equal", {"spectral_residual": NAN},
                 dict.fromkeys(ChoiceWeights().as_dict(), 0.0)],
     "cloud_weights": [{"curvature_median": -4.0}, {"colour": 1.0}, dict.fromkeys(ChoiceWeights().as_dict(), 0.0)],
+    "cloud_survivors": [0, 8.0, None],
+    "cloud_survivor_ratio": [0.9, NAN, "1.1", INF],
     "ambiguity_threshold": [-1.0, NAN, "1.1"],
     "ambiguity_repick": ["yes", 1],
     "zoomout_top": [0, 1.5, None],

@@ -74,6 +74,26 @@ def test_prune_follows_its_rules(seed):
         assert all(i in kept or any(dup(i, j) for j in kept) for i in allowed)
 
 
+@pytest.mark.parametrize("ratio", [None, 1.0, 1.3, 2.0])
+def test_prune_extra_survivors_within_a_ratio(ratio):
+    """``extra`` survivors beyond ``keep``: the next distinct hypotheses in increasing fine D_iso, only those within
+    ``ratio`` x the best's (any with None); the first ``keep`` are those of the plain rule."""
+    M, n = 12, 6
+    D_tgt = 10.0 * (1 - np.eye(M * n))  # hypotheses on disjoint target points: none is a duplicate of another
+    perms = np.arange(M * n).reshape(M, n)
+    d_iso = np.array([1.0, 1.05, 1.1, 1.2, 1.25, 1.35, 1.5, 2.5, 2.6, 2.7, 2.8, 3.0])
+    d_iso = d_iso[np.random.default_rng(0).permutation(M)]
+    hyp = Hypotheses(perms, perms, d_iso, d_iso, np.arange(M), d_iso)
+    level, orient = _level(D_tgt, 0.3), np.ones(M)
+    plain = list(prune(level, hyp, orient, keep=3))
+    kept = list(prune(level, hyp, orient, keep=3, extra=4, ratio=ratio))
+    by_d = [int(i) for i in np.argsort(d_iso)]
+    assert plain == by_d[:3]
+    want = by_d[:3] + [i for i in by_d[3:7] if ratio is None or d_iso[i] <= ratio * d_iso[by_d[0]]]
+    assert kept == want
+    assert len(kept) == {None: 7, 1.0: 3, 1.3: 5, 2.0: 7}[ratio]
+
+
 def test_choose_equals_a_brute_force_score():
     rng = np.random.default_rng(7)
     names = tuple(ChoiceWeights().as_dict())

@@ -180,14 +180,15 @@ def orientation_of(geo_src, geo_tgt, level: Level, hyp: Hypotheses, config: Matc
 
 
 def prune(level: Level, hyp: Hypotheses, orientation: np.ndarray, *, keep: int, min_orientation: float = 0.5,
-          same_factor: float = 0.25) -> np.ndarray:
+          same_factor: float = 0.25, extra: int = 0, ratio: float | None = None) -> np.ndarray:
     """Indices of the hypotheses kept for the final choice, best fine D_iso first.
 
     1. orientation: drop those whose fine-level orientation agreement is below ``min_orientation`` (mirror flips; a
        correct map keeps about 0.7-0.8 of the triples at r = 0.05, a mirror 0.2-0.3). If none is left, keep all.
     2. duplicates: a hypothesis whose images lie, on average, within ``same_factor * r`` of a better one's is the
        same map reached from another sign pattern.
-    3. at most ``keep`` survive.
+    3. at most ``keep`` survive, and up to ``extra`` more whose fine D_iso is at most ``ratio`` x the best's (any,
+       if ``ratio`` is None).
     """
     o = np.nan_to_num(orientation, nan=0.0)
     order = [int(i) for i in np.argsort(hyp.d_iso, kind="stable")]
@@ -202,7 +203,9 @@ def prune(level: Level, hyp: Hypotheses, orientation: np.ndarray, *, keep: int, 
                 dup = True
                 break
         if not dup:
+            if len(kept) >= keep and ratio is not None and hyp.d_iso[i] > ratio * hyp.d_iso[kept[0]]:
+                break  # the rest, in increasing D_iso, are further still
             kept.append(i)
-        if len(kept) == keep:
+        if len(kept) == keep + extra:
             break
     return np.asarray(kept, dtype=np.int64)

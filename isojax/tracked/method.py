@@ -82,8 +82,10 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         fine_hyp = carry_to_fine(geo_src, geo_tgt, coarse, fine, coarse_hyp, config)
     with timer("orientation"):
         orient = orientation_of(geo_src, geo_tgt, fine, fine_hyp, config)
+        clouds = geo_src.mesh.is_point_cloud and geo_tgt.mesh.is_point_cloud
         survivors = prune(fine, fine_hyp, orient, keep=opts.survivors, min_orientation=opts.min_orientation,
-                          same_factor=opts.same_factor)
+                          same_factor=opts.same_factor, extra=max(opts.cloud_survivors - opts.survivors, 0) if clouds
+                          else 0, ratio=opts.cloud_survivor_ratio)
     lm = fine_landmarks(geo_src, geo_tgt, fine)
     matched = {int(h): np.pad(fine_hyp.perm[h] >= 0, (0, lm.size - lm.n)) for h in survivors}
     n_src, n_tgt = geo_src.n_vertices, geo_tgt.n_vertices  # counts of target vertices scale with n_tgt / n_src
@@ -126,7 +128,7 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
                                          [C for _, C in of.values()], r, config, context), strict=True))
 
     maps: dict = {}
-    weights = opts.cloud_weights if geo_src.mesh.is_point_cloud and geo_tgt.mesh.is_point_cloud else opts.weights
+    weights = opts.cloud_weights if clouds else opts.weights
     finish(matched if not early or opts.zoomout_all else ())
     if early:  # the best few on their trilaterated maps are finished by ZoomOut, and the choice made among them
         first_choice = choose(terms_of(first), weights, survivors)
