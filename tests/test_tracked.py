@@ -111,6 +111,26 @@ def test_a_pair_of_point_clouds_is_chosen_with_the_cloud_weights(demo):
     assert choose(tri, isojax.TrackedOptions().weights, list(tri)).scores != pytest.approx(scores)
 
 
+def test_a_pair_of_point_clouds_lets_more_survivors_through_within_the_ratio(demo):
+    """Clouds: the 4 survivors of the plain rule, then up to cloud_survivors in all within cloud_survivor_ratio x the
+    best fine D_iso; a mesh pair keeps its 4 whatever the cloud options."""
+    clouds = [isojax.load_mesh(np.asarray(m.vertices), name=m.name) for m in demo]
+
+    def survivors(pair, **options):
+        t = isojax.match(*pair, isojax.MatchConfig(tracked=isojax.TrackedOptions(**options))).tracked
+        return t.choice["survivors"], t.hypotheses
+
+    four, _ = survivors(clouds, cloud_survivors=4)
+    anything, hyps = survivors(clouds, cloud_survivor_ratio=None)
+    within, _ = survivors(clouds)
+    assert len(four) == 4 and anything[:4] == four and len(anything) > 4
+    best = hyps[anything[0]]["d_iso_fine"]
+    ratio = isojax.TrackedOptions().cloud_survivor_ratio
+    assert within == four + [h for h in anything[4:] if hyps[h]["d_iso_fine"] <= ratio * best]
+    meshes, _ = survivors(demo, cloud_survivor_ratio=None)
+    assert len(meshes) == isojax.TrackedOptions().survivors
+
+
 def test_the_choices_evidence_reads_only_the_eigenpairs_its_weights_were_fitted_with(demo):
     # ZoomOut reads n_eigenpairs (120) but the choice's WKS and commutativity read the first choice_eigenpairs (80):
     # eigenpairs past them, and a functional map's entries past them, change no term; one below them does.
