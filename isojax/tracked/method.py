@@ -83,9 +83,9 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
     with timer("orientation"):
         orient = orientation_of(geo_src, geo_tgt, fine, fine_hyp, config)
         clouds = geo_src.mesh.is_point_cloud and geo_tgt.mesh.is_point_cloud
+        extra = max(opts.cloud_survivors - opts.survivors, 0) if clouds else 0  # a pair of clouds: more may survive
         survivors = prune(fine, fine_hyp, orient, keep=opts.survivors, min_orientation=opts.min_orientation,
-                          same_factor=opts.same_factor, extra=max(opts.cloud_survivors - opts.survivors, 0) if clouds
-                          else 0, ratio=opts.cloud_survivor_ratio)
+                          same_factor=opts.same_factor, extra=extra, ratio=opts.cloud_survivor_ratio)
     lm = fine_landmarks(geo_src, geo_tgt, fine)
     matched = {int(h): np.pad(fine_hyp.perm[h] >= 0, (0, lm.size - lm.n)) for h in survivors}
     n_src, n_tgt = geo_src.n_vertices, geo_tgt.n_vertices  # counts of target vertices scale with n_tgt / n_src
