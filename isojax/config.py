@@ -286,6 +286,11 @@ class TrackedOptions:
         5K 0.0256 -> 0.0237) at 1.22x the time of a 5K pair: an option, not the default, while speed is short of its
         targets ("The winner's second ZoomOut on 5K meshes" there).
       zoomout_subsample: source vertices searched during ZoomOut's iterations (every vertex at the end).
+      zoomout_spread: ZoomOut's final search starts each vertex outside that subsample from the image its
+        geodesically nearest subsampled vertex reached in the iterations (one multi-source Dijkstra a pair), not
+        from the vertex's own trilaterated image; False: from its own, as before this option. On seed 0 of the 5K
+        datasets (12 runs) dense error 0.0220 -> 0.0200, the time unchanged (docs/results.md section 0, "ZoomOut's
+        final search from the subsample's images").
       spectral_k: eigenfunctions of the spectral-residual evidence.
       rigidity_radius: neighbourhood radius of the local-rigidity evidence (r); probes: vertices it is measured at.
       wks_energies: energies of the wave kernel signature evidence.
@@ -350,6 +355,7 @@ class TrackedOptions:
     winner_reference: int | None = 5000
     winner_neighbors: int = 128
     zoomout_subsample: int = 2000
+    zoomout_spread: bool = True
     spectral_k: int = 40
     rigidity_radius: float = 1.0
     probes: int = 2000
@@ -446,6 +452,7 @@ _TRACKED_RULES = {
     "zoomout_top": _int(1, why="survivors finished by ZoomOut before the final choice (default 4: all)"),
     "zoomout_gap": _real(0.0, optional=True, why="a difference of choice scores (default 1.0; None: no gap)"),
     "zoomout_all": _flag,
+    "zoomout_spread": _flag,
     "exact_isometry": _flag,
     "exact_tol": _real(0.0, why="a normalised distance (default 1e-5)"),
 }

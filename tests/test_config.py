@@ -83,6 +83,7 @@ BAD_TRACKED = {
     "zoomout_top": [0, 1.5, None],
     "zoomout_gap": [-0.1, "0.9", float("nan")],
     "zoomout_all": ["yes", 1],
+    "zoomout_spread": ["yes", 1],
     "exact_isometry": ["yes", 1],
     "exact_tol": [-1e-5, NAN],
 }

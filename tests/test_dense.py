@@ -116,7 +116,7 @@ def test_trilaterate_equals_a_loop(setup):
     assert agree >= 0.99 * nv  # float32 against float64: a near tie may go the other way
 
 
-def _zoomout_reference(phi_s, phi_t, nbrs, img0, sub, schedule):
+def _zoomout_reference(phi_s, phi_t, nbrs, img0, sub, schedule, nearest_sub=None):
     """ZoomOut as isojax.tracked.dense.zoomout_local documents it, in float64 NumPy with plain loops."""
     k_init, k_final, step = schedule
 
@@ -135,6 +135,8 @@ def _zoomout_reference(phi_s, phi_t, nbrs, img0, sub, schedule):
     C = fit(A[:, :k_final], phi_t[img_sub, :k_final])
     img = img0.copy()
     img[sub] = img_sub
+    if nearest_sub is not None:  # the final search around the image of each vertex's nearest subsampled vertex
+        img = np.where(nearest_sub >= 0, img_sub[np.maximum(nearest_sub, 0)], img)
     return search(phi_s[:, :k_final], phi_t[:, :k_final] @ C.T, nbrs[img])
 
 
@@ -160,6 +162,61 @@ def test_zoomout_local_equals_a_numpy_reading(blob):
     assert np.mean(got == want) >= 0.99
     assert np.mean(got == truth) > np.mean(img0 == truth)  # it repairs the scrambled tenth
     assert C.shape == (20, 20)
+
+
+def test_zoomout_s_final_search_from_the_nearest_subsampled_image(blob):
+    # The same scrambled map as above, with a coarse scramble: a vertex outside the subsample whose own image is far
+    # off cannot be repaired by a search around it, but one around its nearest subsampled vertex's image can.
+    spec = spectrum(blob, 30)
+    rng = np.random.default_rng(3)
+    nv = blob.n_vertices
+    order = rng.permutation(nv)
+    inv = np.argsort(order)
+    phi_t = spec.evecs[order]
+    nbrs = target_neighborhoods(blob.vertices[order], 16)
+    far = target_neighborhoods(blob.vertices[order], 64)
+    img0 = inv.copy()
+    wrong = rng.choice(nv, nv // 5, replace=False)
+    img0[wrong] = far[inv[wrong], rng.integers(32, 64, len(wrong))]  # beyond the 16-vertex neighbourhoods
+    sub = np.sort(rng.choice(nv, 300, replace=False))
+    geo = MeshGeodesics(blob)
+    which, _ = geo.nearest(sub)
+    assert np.all(which[sub] == np.arange(len(sub)))  # a subsampled vertex is its own nearest
+    schedule = (6, 20, 7)
+    args = (f32(spec.evecs), f32(spec.mass), f32(phi_t), jnp.asarray(nbrs), jnp.asarray(img0), jnp.asarray(sub))
+    plain, _ = zoomout_local(*args, k_init=6, k_final=20, step=7)
+    spread, C = zoomout_local(*args, jnp.asarray(which.astype(np.int32)), k_init=6, k_final=20, step=7)
+    want = _zoomout_reference(spec.evecs, phi_t, nbrs, img0, sub, schedule, nearest_sub=which)
+    spread, plain = np.asarray(spread), np.asarray(plain)
+    assert np.mean(spread == want) >= 0.99
+    outside = np.setdiff1d(wrong, sub)
+    assert np.mean(spread[outside] == inv[outside]) > np.mean(plain[outside] == inv[outside]) + 0.2
+    assert C.shape == (20, 20)
+    # -1 (no subsampled vertex reached): the vertex's own image, as without nearest_sub
+    none, _ = zoomout_local(*args, jnp.full(nv, -1, jnp.int32), k_init=6, k_final=20, step=7)
+    np.testing.assert_array_equal(np.asarray(none), plain)
+
+
+def test_zoomout_inputs_find_each_vertex_s_nearest_subsampled_vertex(blob, small_blob):
+    from isojax.tracked.dense import vertex_bucket, zoomout_inputs
+
+    geo = MeshGeodesics(blob)
+    spec = spectrum(blob, 20)
+    zo = zoomout_inputs(spec, spec, blob, n_neighbors=8, n_subsample=100, seed=0, dtype=np.float32, geo_src=geo)
+    sub = np.asarray(zo.subsample)
+    near = np.asarray(zo.nearest_sub)
+    nv = blob.n_vertices
+    assert near.shape == (vertex_bucket(nv),) and np.all(near[nv:] == -1)
+    rows = geo.rows(sub)  # [s, nv]
+    np.testing.assert_array_equal(rows[near[:nv], np.arange(nv)], rows.min(axis=0))  # the nearest, by Dijkstra
+    plain = zoomout_inputs(spec, spec, blob, n_neighbors=8, n_subsample=100, seed=0, dtype=np.float32)
+    assert plain.nearest_sub is None
+    np.testing.assert_array_equal(np.asarray(plain.subsample), sub)
+    # every vertex subsampled: nothing to spread
+    s2 = spectrum(small_blob, 10)
+    every = zoomout_inputs(s2, s2, small_blob, n_neighbors=8, n_subsample=10_000, seed=0, dtype=np.float32,
+                           geo_src=MeshGeodesics(small_blob))
+    assert every.nearest_sub is None
 
 
 def test_the_identity_is_a_fixed_point_of_zoomout(small_blob):

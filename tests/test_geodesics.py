@@ -168,6 +168,21 @@ def test_nearest_equals_brute_force(blob, geo_blob, blob_all_pairs):
     assert np.all(which[sources] == np.arange(len(sources)))
 
 
+def test_nearest_says_minus_one_where_no_source_reaches(blob):
+    # The loader keeps one connected piece, so no pipeline graph has an unreachable vertex; a graph cut in two here.
+    import scipy.sparse as sp
+
+    geo = MeshGeodesics(blob)
+    assert np.isfinite(geo.diameter)  # measured on the whole graph, before the cut
+    g = geo.graph.tolil()
+    g[7, :] = 0
+    g[:, 7] = 0
+    geo.graph = sp.csr_matrix(g)
+    which, dist = geo.nearest([0, 50])
+    assert which[7] == -1 and np.isinf(dist[7])
+    assert np.all(which[np.arange(blob.n_vertices) != 7] >= 0)
+
+
 def test_nearest_with_repeated_sources_points_at_the_first(geo_blob):
     which, dist = geo_blob.nearest([4, 9, 4])
     assert set(np.unique(which)) <= {0, 1}

@@ -261,14 +261,15 @@ class MeshGeodesics:
         """For every vertex, the nearest of ``sources`` (one multi-source Dijkstra).
 
         Returns:
-          ``(which, dist)``: ``[nv]`` index into ``sources`` of the nearest one, and ``[nv]`` its normalised distance.
+          ``(which, dist)``: ``[nv]`` index into ``sources`` of the nearest one (-1 for a vertex no source reaches),
+          and ``[nv]`` its normalised distance (inf there).
         """
         sources = np.asarray(sources, dtype=np.int64)
         dist, _, src = csgraph.dijkstra(self.graph, directed=True, indices=sources, min_only=True,
                                         return_predecessors=True)
         lookup = np.full(self.n_vertices, -1, dtype=np.int64)
         lookup[sources[::-1]] = np.arange(len(sources))[::-1]  # first occurrence wins for repeated sources
-        return lookup[src], dist / self.diameter
+        return np.where(src >= 0, lookup[np.maximum(src, 0)], -1), dist / self.diameter
 
     def has_rows(self, sources) -> bool:
         """Whether the full rows of all ``sources`` are cached."""

@@ -341,18 +341,24 @@ ZOOMOUT_WIDTH = 16
 
 
 @kernel(static_argnames=("k_init", "k_final", "step", "batch"))
-def zoomout_local(phi_s, mass_s, phi_t, nbrs, img0, sub, *, k_init: int = 10, k_final: int = 80, step: int = 5,
-                  batch: int = 64):
+def zoomout_local(phi_s, mass_s, phi_t, nbrs, img0, sub, nearest_sub=None, *, k_init: int = 10, k_final: int = 80,
+                  step: int = 5, batch: int = 64):
     """ZoomOut with the pointwise search restricted to the neighbourhood of each current image.
 
     During the iterations only the ``sub`` source vertices are searched and the functional map is their least-squares
-    fit (as pyFM does with a subsample); at the end every vertex is searched once at ``k_final``.
+    fit (as pyFM does with a subsample); at the end every vertex is searched once at ``k_final``. With
+    ``nearest_sub``, a vertex outside the subsample is searched there around the image its nearest subsampled vertex
+    has reached (the iterations carried that one along; its own image is still the initial map's), else around its
+    own initial image.
 
     Args:
       phi_s: ``[Vs, K]`` source eigenvectors; mass_s: ``[Vs]`` lumped areas (unit-area mesh; zero on padding).
       phi_t: ``[Vt, K]`` target eigenvectors (K >= k_final).
       nbrs: ``[Vt, n_nb]`` int32 target neighbourhoods (`target_neighborhoods`).
       img0: ``[Vs]`` int32 initial map; sub: ``[s]`` int32 source vertices searched during the iterations.
+      nearest_sub: optional ``[Vs]`` int32, for every source vertex the position in ``sub`` of its nearest
+        subsampled vertex (a subsampled vertex: its own; -1: none, its own image then); `zoomout_inputs` finds them
+        geodesically.
       k_init, k_final, step: the spectral upsampling schedule (static).
       batch: source vertices searched per ``lax.map`` step (static). Small batches keep the gathered
         ``[batch, n_nb, k]`` block in cache: on a FAUST 5K pair batch 64 ran in 191 ms and 512 in 343 ms, the same
@@ -380,6 +386,8 @@ def zoomout_local(phi_s, mass_s, phi_t, nbrs, img0, sub, *, k_init: int = 10, k_
         img_sub = jax.lax.fori_loop(0, len(ks), iteration, img_sub)
     C = _lstsq_map(phi_s[sub, :k_final], phi_t[img_sub, :k_final])
     img = img0.at[sub].set(img_sub)
+    if nearest_sub is not None:  # each vertex's search centred where its nearest subsampled vertex has gone
+        img = jnp.where(nearest_sub >= 0, img_sub[jnp.maximum(nearest_sub, 0)], img)
     img = _search(phi_s[:, :k_final], phi_t[:, :k_final] @ C.T, nbrs[img], batch)
     return img.astype(jnp.int32), functional_map(phi_s, mass_s, phi_t, img, k_final)
 
@@ -536,6 +544,9 @@ class ZoomOutInputs(NamedTuple):
       phi_src, mass_src, phi_tgt: padded eigenvectors and lumped areas (`isojax.geometry.laplacian.Spectrum`).
       neighbors: ``[Vt_padded, n_nb]`` target neighbourhoods (`target_neighborhoods`).
       subsample: the source vertices searched during the iterations (a static length; repeats are harmless).
+      nearest_sub: ``[Vs_padded]`` int32, each source vertex's geodesically nearest subsampled vertex (its position in
+        ``subsample``; -1 for padding and unreachable vertices), or None: `zoomout_local`'s final search then
+        starts every vertex outside the subsample from its own initial image.
     """
 
     phi_src: jax.Array
@@ -543,21 +554,28 @@ class ZoomOutInputs(NamedTuple):
     phi_tgt: jax.Array
     neighbors: jax.Array
     subsample: jax.Array
+    nearest_sub: jax.Array | None = None
 
 
 def zoomout_inputs(spec_src, spec_tgt, mesh_tgt, *, n_neighbors: int, n_subsample: int, seed: int,
-                   dtype) -> ZoomOutInputs:
-    """`ZoomOutInputs` of two spectra: the target mesh's 3D neighbourhoods, a seeded subsample of source vertices."""
+                   dtype, geo_src=None) -> ZoomOutInputs:
+    """`ZoomOutInputs` of two spectra: the target mesh's 3D neighbourhoods, a seeded subsample of source vertices,
+    and with ``geo_src`` (the source's `isojax.geometry.geodesics.MeshGeodesics`) each source vertex's
+    geodesically nearest subsampled vertex (one multi-source Dijkstra; none when every vertex is subsampled)."""
     nv, nvt = len(spec_src.mass), len(spec_tgt.mass)
     Vs, Vt = vertex_bucket(nv), vertex_bucket(nvt)
     rng = np.random.default_rng(seed)
     sub = np.arange(nv) if n_subsample >= nv else np.sort(rng.choice(nv, n_subsample, replace=False))
+    near = None
+    if geo_src is not None and len(sub) < nv:
+        which, _ = geo_src.nearest(sub)  # -1 where no subsampled vertex is reachable
+        near = to_device(pad(which.astype(np.int32), (Vs,), fill=-1))
     return ZoomOutInputs(
         phi_src=to_device(pad(spec_src.evecs, (Vs, spec_src.evecs.shape[1]), dtype)),
         mass_src=to_device(pad(spec_src.mass, (Vs,), dtype)),
         phi_tgt=to_device(pad(spec_tgt.evecs, (Vt, spec_tgt.evecs.shape[1]), dtype)),
         neighbors=_device_neighborhoods(mesh_tgt, n_neighbors, Vt),
-        subsample=to_device(pad(sub, (min(n_subsample, Vs),), fill=int(sub[0]))))
+        subsample=to_device(pad(sub, (min(n_subsample, Vs),), fill=int(sub[0]))), nearest_sub=near)
 
 
 def widened(zo: ZoomOutInputs, mesh_tgt, n_neighbors: int) -> ZoomOutInputs:
@@ -593,8 +611,8 @@ def zoomout_map(img0: jax.Array, zo: ZoomOutInputs, schedule: tuple[int, int, in
     Returns:
       ``(dense [n_vertices] int64, C [k_final, k_final] float64)``: the map and its functional map.
     """
-    img, C = zoomout_local(zo.phi_src, zo.mass_src, zo.phi_tgt, zo.neighbors, img0, zo.subsample, k_init=schedule[0],
-                           k_final=schedule[1], step=schedule[2])
+    img, C = zoomout_local(zo.phi_src, zo.mass_src, zo.phi_tgt, zo.neighbors, img0, zo.subsample, zo.nearest_sub,
+                           k_init=schedule[0], k_final=schedule[1], step=schedule[2])
     return np.asarray(img, dtype=np.int64)[:n_vertices], np.asarray(C, dtype=np.float64)
 
 

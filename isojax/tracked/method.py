@@ -110,7 +110,8 @@ def run(geo_src, geo_tgt, b_src, b_tgt, config: MatchConfig, timer=no_timer) -> 
         spec_src, spec_tgt = spectra()
     with timer("dense"):
         zo = zoomout_inputs(spec_src, spec_tgt, geo_tgt.mesh, n_neighbors=n_nb,
-                            n_subsample=opts.zoomout_subsample, seed=seeds.subsample, dtype=dtype)
+                            n_subsample=opts.zoomout_subsample, seed=seeds.subsample, dtype=dtype,
+                            geo_src=geo_src if opts.zoomout_spread else None)
         first = {h: (np.asarray(img, np.int64)[:nv], np.asarray(
             map_of(zo.phi_src, zo.mass_src, zo.phi_tgt, img, k=opts.evidence_k), np.float64))
             for h, img in tri.items()} if early else {}
