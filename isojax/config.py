@@ -288,9 +288,9 @@ class TrackedOptions:
       zoomout_subsample: source vertices searched during ZoomOut's iterations (every vertex at the end).
       zoomout_spread: ZoomOut's final search starts each vertex outside that subsample from the image its
         geodesically nearest subsampled vertex reached in the iterations (one multi-source Dijkstra a pair), not
-        from the vertex's own trilaterated image; False: from its own, as before this option. On seed 0 of the 5K
-        datasets (12 runs) dense error 0.0220 -> 0.0200, the time unchanged (docs/results.md section 0, "ZoomOut's
-        final search from the subsample's images").
+        from the vertex's own trilaterated image; False: from its own, as before this option. Over the 144 runs of
+        docs/results.md section 0 dense error 0.0207 -> 0.0192, within 0.05 91.8% -> 92.9%, 0 confused both
+        ("ZoomOut's final search from the subsample's images" there).
       spectral_k: eigenfunctions of the spectral-residual evidence.
       rigidity_radius: neighbourhood radius of the local-rigidity evidence (r); probes: vertices it is measured at.
       wks_energies: energies of the wave kernel signature evidence.

@@ -8,7 +8,8 @@ vertex given an image. It goes beyond the paper (whose method stays `MatchConfig
                          trilateration                                                         (dense)
     contenders           the survivors whose choice score on those maps is within ``zoomout_gap`` of the
                          best (at most ``zoomout_top``), finished by ZoomOut restricted to
-                         local candidates                                                      (dense, choice)
+                         local candidates (its final search starts each vertex outside the
+                         subsample from its nearest subsampled vertex's image)                (dense, choice)
     choose               among the contenders' finished maps: spectral residual, functional-map
                          commutativity, local rigidity, WKS and mean-curvature agreement
                          (no ground truth)                                                     (choice)
