@@ -435,13 +435,18 @@ def test_the_cli_warns_of_an_ambiguous_pick_and_keeps_the_runner_up(tmp_path, de
 
 @pytest.mark.slow
 def test_the_second_look_on_an_ambiguous_pick_takes_the_survivor_that_agrees_best_with_the_curvature(data_dir):
-    # FAUST tr_reg_006 -> tr_reg_010 (two people) in the files' order: a pick the flag catches (a whole-body
-    # confusion, docs/results.md section 0), where the second look changes the winner.
+    # FAUST tr_reg_006 -> tr_reg_010 (two people) in the files' order: a whole-body confusion (docs/results.md
+    # section 0), where the second look changes the winner. Its ambiguity is 1.08 since ZoomOut's final search starts
+    # from the subsample's images (1.12 before), so the flag is set lower here: this tests the second look.
     folder = data_dir / "faust_5k_bcicp" / "vtx_5k"
     pair = folder / "tr_reg_006.off", folder / "tr_reg_010.off"
-    first = isojax.match(*pair)
-    every = isojax.match(*pair, isojax.MatchConfig(tracked=isojax.TrackedOptions(zoomout_all=True)))
-    look = isojax.match(*pair, isojax.MatchConfig(tracked=isojax.TrackedOptions(ambiguity_repick=True)))
+
+    def options(**kw):
+        return isojax.MatchConfig(tracked=isojax.TrackedOptions(ambiguity_threshold=1.05, **kw))
+
+    first = isojax.match(*pair, options())
+    every = isojax.match(*pair, options(zoomout_all=True))
+    look = isojax.match(*pair, options(ambiguity_repick=True))
     c, lc, terms = first.tracked.choice, look.tracked.choice, every.tracked.choice["zoomout_terms"]
     assert c["ambiguous"] is lc["ambiguous"] is True and "rechosen_from" not in c
     best = int(min(terms, key=lambda h: (terms[h]["curvature_median"], int(h))))
