@@ -306,10 +306,14 @@ class TrackedOptions:
         mesh. The ratio was chosen on the 48 cloud runs of docs/results.md section 7 over 1.0 (none), 1.05, 1.1, 1.15,
         1.2 and None: FAUST's runs pick 1.1, TOSCA's 1.15 (1.1-None within 0.0001 of each other); both together 1.1.
       ambiguity_threshold: a pick whose `isojax.tracked.choice.ambiguity` reaches this is flagged ``ambiguous``
-        (a warning line from the CLI). Chosen on the 300 cross-subject FAUST runs of docs/results/choice, the only
-        group with enough wrong picks (a round number below their wrong picks' 10th percentile, 1.127): 28 of their
-        30 wrong picks reach 1.12, 23 of their 270 right ones (8.5%); checked on the other 192 recorded runs (the 144
-        and 48 hard ones): the one wrong pick flagged, none of the 191 right ones.
+        (a warning line from the CLI). Chosen again, by the same rule, when ZoomOut's final search began to start
+        from the subsample's images (`zoomout_spread`: every map's curvature disagreement fell, the right ones' most;
+        with 1.12 the flag caught 4 of 9 wrong picks where it had caught 5 of 8): a round number below the wrong
+        picks' 10th percentile (1.067) on 100 cross-subject FAUST runs (FAUST subject 0 against subject 1, seed 0,
+        the honest protocol; `benchmarks/choice_records.py --faust-cross --seeds 0 --tracked '{}'`): 1.06 flags 9 of
+        their 9 wrong picks and 7 of their 91 right ones (7.7%); held out, none of the 144 runs of docs/results.md
+        section 0 (all right) and, of the 16 harder runs of seed 0, the one wrong pick and 1 of the 15 right ones (as
+        1.12 did). Before: 1.12, chosen the same way on 300 cross-subject runs of the earlier maps.
       ambiguity_repick: on an ambiguous pick, take a second look: every survivor finished by ZoomOut, and the one
         whose map has the lowest median curvature disagreement wins (the flag stays set). An option, off: replayed on
         the 300 cross-subject records it took 30 wrong picks to 24, but run afresh on 100 of those runs (seed 0, with
@@ -364,7 +368,7 @@ class TrackedOptions:
     cloud_weights: ChoiceWeights = ChoiceWeights(curvature=1.0, curvature_median=4.0)
     cloud_survivors: int = 8
     cloud_survivor_ratio: float | None = 1.1
-    ambiguity_threshold: float = 1.12
+    ambiguity_threshold: float = 1.06
     ambiguity_repick: bool = False
     zoomout_top: int = 4
     zoomout_gap: float | None = 1.0
@@ -447,7 +451,7 @@ _TRACKED_RULES = {
     "cloud_weights": _nested(ChoiceWeights, "ChoiceWeights(curvature_median=4.0, ...) or a dict of weights"),
     "cloud_survivors": _int(1, why="how many hypotheses of a pair of point clouds reach the dense level (default 8)"),
     "cloud_survivor_ratio": _real(1.0, optional=True, why="a ratio of fine D_iso (default 1.1; None: any)"),
-    "ambiguity_threshold": _real(0.0, why="a ratio of curvature disagreements (default 1.12)"),
+    "ambiguity_threshold": _real(0.0, why="a ratio of curvature disagreements (default 1.06)"),
     "ambiguity_repick": _flag,
     "zoomout_top": _int(1, why="survivors finished by ZoomOut before the final choice (default 4: all)"),
     "zoomout_gap": _real(0.0, optional=True, why="a difference of choice scores (default 1.0; None: no gap)"),
