@@ -140,16 +140,19 @@ def _zoomout_reference(phi_s, phi_t, nbrs, img0, sub, schedule, nearest_sub=None
     return search(phi_s[:, :k_final], phi_t[:, :k_final] @ C.T, nbrs[img])
 
 
-def test_zoomout_local_equals_a_numpy_reading(blob):
+def _relabelled(blob, seed):
+    """The blob's spectrum, a seeded generator, and a relabelled copy as the target: ``(spec, rng, order, inv, phi_t,
+    nbrs)`` with source vertex v being target vertex ``inv[v]`` and ``nbrs`` the target's 16-vertex neighbourhoods."""
     spec = spectrum(blob, 30)
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(blob.n_vertices)
+    return spec, rng, order, np.argsort(order), spec.evecs[order], target_neighborhoods(blob.vertices[order], 16)
+
+
+def test_zoomout_local_equals_a_numpy_reading(blob):
     # Source and target: the blob and a relabelled copy, from a map with a tenth of the vertices scrambled nearby.
-    rng = np.random.default_rng(2)
+    spec, rng, order, truth, phi_t, nbrs = _relabelled(blob, 2)
     nv = blob.n_vertices
-    order = rng.permutation(nv)
-    inv = np.argsort(order)
-    phi_t = spec.evecs[order]
-    truth = inv  # source vertex v is target vertex inv[v]
-    nbrs = target_neighborhoods(blob.vertices[order], 16)
     img0 = truth.copy()
     wrong = rng.choice(nv, nv // 10, replace=False)
     img0[wrong] = nbrs[truth[wrong], rng.integers(1, 16, len(wrong))]
@@ -167,13 +170,8 @@ def test_zoomout_local_equals_a_numpy_reading(blob):
 def test_zoomout_s_final_search_from_the_nearest_subsampled_image(blob):
     # The same scrambled map as above, with a coarse scramble: a vertex outside the subsample whose own image is far
     # off cannot be repaired by a search around it, but one around its nearest subsampled vertex's image can.
-    spec = spectrum(blob, 30)
-    rng = np.random.default_rng(3)
+    spec, rng, order, inv, phi_t, nbrs = _relabelled(blob, 3)
     nv = blob.n_vertices
-    order = rng.permutation(nv)
-    inv = np.argsort(order)
-    phi_t = spec.evecs[order]
-    nbrs = target_neighborhoods(blob.vertices[order], 16)
     far = target_neighborhoods(blob.vertices[order], 64)
     img0 = inv.copy()
     wrong = rng.choice(nv, nv // 5, replace=False)
